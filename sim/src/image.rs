@@ -1,0 +1,80 @@
+use crate::SimError;
+use std::io::Write;
+use std::path::Path;
+
+/// An RGB image, 8 bits per channel, rows top to bottom.
+#[derive(Clone, PartialEq, Eq)]
+pub struct RgbImage {
+    pub width: usize,
+    pub height: usize,
+    /// `height * width * 3` bytes.
+    pub pixels: Vec<u8>,
+}
+
+impl std::fmt::Debug for RgbImage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "RgbImage({}x{})", self.width, self.height)
+    }
+}
+
+impl RgbImage {
+    /// The image as PNG bytes.
+    pub fn to_png(&self) -> Vec<u8> {
+        let mut bytes = Vec::new();
+        let mut encoder = png::Encoder::new(&mut bytes, self.width as u32, self.height as u32);
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        // Writing into a Vec cannot fail, and the pixel count always matches the header.
+        if let Ok(mut writer) = encoder.write_header() {
+            let _ = writer.write_image_data(&self.pixels);
+        }
+        bytes
+    }
+
+    /// Writes the image as a PNG file, atomically (a temporary file, then a rename).
+    pub fn save_png(&self, path: &Path) -> Result<(), SimError> {
+        let write_err = |source| SimError::Write {
+            path: path.to_owned(),
+            source,
+        };
+        let partial = path.with_extension("png.partial");
+        let mut file = std::fs::File::create(&partial).map_err(write_err)?;
+        file.write_all(&self.to_png()).map_err(write_err)?;
+        file.sync_all().map_err(write_err)?;
+        std::fs::rename(&partial, path).map_err(write_err)
+    }
+
+    /// The images side by side, left to right, on a white background where heights differ.
+    pub fn hstack(images: &[RgbImage]) -> RgbImage {
+        let width = images.iter().map(|i| i.width).sum();
+        let height = images.iter().map(|i| i.height).max().unwrap_or(0);
+        let mut pixels = vec![255; width * height * 3];
+        let mut x0 = 0;
+        for image in images {
+            for row in 0..image.height {
+                let src = &image.pixels[row * image.width * 3..(row + 1) * image.width * 3];
+                let start = (row * width + x0) * 3;
+                pixels[start..start + src.len()].copy_from_slice(src);
+            }
+            x0 += image.width;
+        }
+        RgbImage {
+            width,
+            height,
+            pixels,
+        }
+    }
+
+    /// Number of pixels that differ from `other` by more than `threshold` in any channel.
+    pub fn pixels_differing_from(&self, other: &RgbImage, threshold: u8) -> usize {
+        self.pixels
+            .chunks_exact(3)
+            .zip(other.pixels.chunks_exact(3))
+            .filter(|(a, b)| {
+                a.iter()
+                    .zip(b.iter())
+                    .any(|(x, y)| x.abs_diff(*y) > threshold)
+            })
+            .count()
+    }
+}
