@@ -40,8 +40,8 @@
       <geom type="box" pos="-0.4 -0.4 -0.39" size="0.02 0.02 0.35" material="table_leg" contype="0" conaffinity="0"/>
     </body>
     <body name="workspace_center" pos="0 0 0.1"/>
-    <!-- The two side views: front-left and front-right of the workspace, looking at its centre. -->
+    <!-- The two side views, looking at the workspace centre: one from the front left, one from the right. -->
     <camera name="side_left" pos="0.46 0.36 0.46" mode="targetbody" target="workspace_center" fovy="50"/>
-    <camera name="side_right" pos="0.46 -0.36 0.46" mode="targetbody" target="workspace_center" fovy="50"/>
+    <camera name="side_right" pos="0.08 -0.55 0.44" mode="targetbody" target="workspace_center" fovy="50"/>
   </worldbody>
 </mujoco>

@@ -2,7 +2,7 @@
      finger. Its wrist is driven like the robot's base (x, y, z slides and a yaw hinge, joint names
      shared with the robot so that one controller serves both), and its origin is the point between
      the two fingertips. The index (pad_left, at +y) and thumb (pad_right, at -y) swing on a knuckle
-     hinge; 0 is open (90 mm between the pads), 0.56 closes them. The fingertip caps carry the same
+     hinge; 0 is open (85 mm between the pads), 0.66 closes them. The fingertip caps carry the same
      tactile grid as the robot's pads. Middle, ring and little fingers are curled and visual only. -->
 <mujoco>
   <default>
@@ -13,7 +13,7 @@
         <geom contype="0" conaffinity="0" mass="0"/>
       </default>
       <default class="hand_digit">
-        <joint type="hinge" range="0 0.62" damping="0.15" armature="0.002"/>
+        <joint type="hinge" range="0 0.72" damping="0.15" armature="0.002"/>
         <geom type="capsule" size="0.0095"/>
       </default>
       <default class="hand_pad">
@@ -57,22 +57,22 @@
       <geom class="hand_visual" type="capsule" fromto="-0.018 -0.018 0.065 -0.04 -0.018 0.06" size="0.0076"/>
       <camera name="wrist" pos="0.07 0 0.15" euler="0 0.12 -1.5708" fovy="65"/>
 
-      <body name="index" childclass="hand_digit" pos="0 0.045 0.085" gravcomp="1">
+      <body name="index" childclass="hand_digit" pos="0 0.052 0.072" gravcomp="1">
         <joint name="index_knuckle" axis="-1 0 0"/>
         <geom name="index_proximal" fromto="0 0 0 0 -0.004 -0.045"/>
         <geom name="index_distal" fromto="0 -0.004 -0.045 0 0.002 -0.078" size="0.0088"/>
         <geom class="hand_visual" type="ellipsoid" pos="0 0.009 -0.072" size="0.007 0.002 0.008" material="nail"/>
-        <body name="pad_left" pos="0 -0.002 -0.085" euler="1.92 0 0" gravcomp="1">
+        <body name="pad_left" pos="0 -0.0095 -0.072" euler="1.87 0 0" gravcomp="1">
           <geom name="pad_left" class="hand_pad"/>
           <include file="taxels_left.xml"/>
         </body>
       </body>
-      <body name="thumb" childclass="hand_digit" pos="0 -0.045 0.08" gravcomp="1">
+      <body name="thumb" childclass="hand_digit" pos="0 -0.052 0.072" gravcomp="1">
         <joint name="thumb_knuckle" axis="1 0 0"/>
-        <geom name="thumb_proximal" fromto="0 0 0 0 0.002 -0.042" size="0.0105"/>
-        <geom name="thumb_distal" fromto="0 0.002 -0.042 0 -0.002 -0.073" size="0.0098"/>
-        <geom class="hand_visual" type="ellipsoid" pos="0 -0.01 -0.067" size="0.008 0.002 0.009" material="nail"/>
-        <body name="pad_right" pos="0 0.002 -0.08" euler="-1.92 0 0" gravcomp="1">
+        <geom name="thumb_proximal" fromto="0 0 0 0 0.004 -0.045" size="0.0105"/>
+        <geom name="thumb_distal" fromto="0 0.004 -0.045 0 -0.002 -0.078" size="0.0098"/>
+        <geom class="hand_visual" type="ellipsoid" pos="0 -0.011 -0.07" size="0.008 0.002 0.009" material="nail"/>
+        <body name="pad_right" pos="0 0.01 -0.072" euler="-1.87 0 0" gravcomp="1">
           <geom name="pad_right" class="hand_pad"/>
           <include file="taxels_right.xml"/>
         </body>
@@ -93,8 +93,8 @@
     <position name="act_y" joint="ee_y" kp="3000" kv="150" ctrlrange="-0.3 0.3"/>
     <position name="act_z" joint="ee_z" kp="3000" kv="150" ctrlrange="-0.02 0.45"/>
     <position name="act_yaw" joint="ee_yaw" kp="40" kv="2.5" ctrlrange="-3.3 3.3"/>
-    <position name="grip_left" joint="index_knuckle" kp="12" kv="0.3" ctrlrange="0 0.8" forcerange="-2.5 2.5"/>
-    <position name="grip_right" joint="thumb_knuckle" kp="12" kv="0.3" ctrlrange="0 0.8" forcerange="-2.5 2.5"/>
+    <position name="grip_left" joint="index_knuckle" kp="2" kv="0.08" ctrlrange="0 0.95" forcerange="-1.5 1.5"/>
+    <position name="grip_right" joint="thumb_knuckle" kp="2" kv="0.08" ctrlrange="0 0.95" forcerange="-1.5 1.5"/>
   </actuator>
 
   <include file="tactile_sensors.xml"/>

@@ -68,6 +68,8 @@
   <contact>
     <exclude body1="finger_left" body2="finger_right"/>
     <exclude body1="pad_left" body2="pad_right"/>
+    <exclude body1="pad_left" body2="finger_right"/>
+    <exclude body1="pad_right" body2="finger_left"/>
   </contact>
 
   <!-- Targets in metres and radians. The grip actuators' ctrlrange runs from open (low) to
