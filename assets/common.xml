@@ -10,18 +10,15 @@
   <!-- Shadows and multisampling off: they cost ~27 ms a frame on llvmpipe at any size. -->
   <visual>
     <global offwidth="512" offheight="512"/>
-    <quality shadowsize="0" offsamples="0"/>
+    <quality shadowsize="0" offsamples="0" numslices="12" numstacks="6" numquads="1"/>
     <headlight ambient="0.3 0.3 0.3" diffuse="0.35 0.35 0.35" specular="0.05 0.05 0.05"/>
     <map znear="0.005" zfar="20"/>
   </visual>
   <statistic center="0 0 0.1" extent="0.6"/>
 
   <asset>
-    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.78 0.84 0.9" rgb2="0.42 0.48 0.55"
-             width="64" height="64"/>
-    <texture name="floor" type="2d" builtin="checker" rgb1="0.32 0.33 0.35" rgb2="0.27 0.28 0.3"
-             width="64" height="64"/>
-    <material name="floor" texture="floor" texrepeat="8 8"/>
+    <material name="floor" rgba="0.3 0.31 0.33 1"/>
+    <material name="wall" rgba="0.62 0.68 0.74 1"/>
     <material name="table" rgba="0.74 0.64 0.5 1"/>
     <material name="table_leg" rgba="0.35 0.3 0.26 1"/>
   </asset>
@@ -29,8 +26,11 @@
   <worldbody>
     <light name="key" pos="0.4 0.3 1.5" dir="-0.25 -0.2 -1" directional="true" castshadow="false"
            diffuse="0.45 0.45 0.45"/>
-    <geom name="floor" type="plane" pos="0 0 -0.75" size="3 3 0.1" material="floor" contype="0"
-          conaffinity="0"/>
+    <!-- A plain room: boxes, not a textured plane and a skybox, which cost ~0.4 ms a frame on llvmpipe. -->
+    <geom name="floor" type="box" pos="0 0 -0.76" size="2.5 2.5 0.01" material="floor" contype="0" conaffinity="0"/>
+    <geom name="wall_back" type="box" pos="-1.5 0 0.5" size="0.01 2.5 1.5" material="wall" contype="0" conaffinity="0"/>
+    <geom name="wall_left" type="box" pos="0 1.5 0.5" size="2.5 0.01 1.5" material="wall" contype="0" conaffinity="0"/>
+    <geom name="wall_right" type="box" pos="0 -1.5 0.5" size="2.5 0.01 1.5" material="wall" contype="0" conaffinity="0"/>
     <body name="table">
       <geom name="table_top" type="box" pos="0 0 -0.02" size="0.45 0.45 0.02" material="table"
             friction="0.8 0.005 0.0001"/>

@@ -1,34 +1,13 @@
 //! `harness`: the JIF bench command line.
 
-mod scene;
-
-use clap::{Parser, Subcommand};
-
-#[derive(Debug, Parser)]
-#[command(
-    name = "harness",
-    version,
-    about = "JIF bench: simulation-in-the-loop benchmarks for visuo-tactile imitation learning"
-)]
-struct Cli {
-    #[command(subcommand)]
-    command: Command,
-}
-
-#[derive(Debug, Subcommand)]
-enum Command {
-    /// Render a scene's three camera views and write its tactile reading.
-    Scene(scene::SceneArgs),
-}
-
 fn main() -> std::process::ExitCode {
-    let cli = Cli::parse();
-    let result = match cli.command {
-        Command::Scene(args) => scene::run(args),
-    };
-    match result {
+    match harness::run(std::env::args_os()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
+            // Help and version requests come back from clap as errors that print themselves.
+            if let Some(clap_error) = error.downcast_ref::<clap::Error>() {
+                clap_error.exit();
+            }
             eprintln!("error: {error}");
             for cause in error.chain().skip(1) {
                 eprintln!("  caused by: {cause}");

@@ -1,0 +1,35 @@
+//! The JIF bench command line as a library, so that end-to-end tests drive exactly what users run.
+
+mod scene;
+
+use clap::{Parser, Subcommand};
+use std::ffi::OsString;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "harness",
+    version,
+    about = "JIF bench: simulation-in-the-loop benchmarks for visuo-tactile imitation learning"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Render a scene's three camera views and write its tactile reading.
+    Scene(scene::SceneArgs),
+}
+
+/// Parses `args` (the program name first) and runs the command.
+pub fn run<I, T>(args: I) -> anyhow::Result<()>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    let cli = Cli::try_parse_from(args)?;
+    match cli.command {
+        Command::Scene(args) => scene::run(args),
+    }
+}
