@@ -1,0 +1,337 @@
+//! ViTacT: the visuo-tactile encoder. One token per camera view from a ResNet-style CNN, one token
+//! per finger from 1D convolutions over its taxels, fused by a transformer decoder whose learned
+//! query tokens attend to the view and tactile tokens; the queries become the latent state x_t.
+
+use crate::layers::{DecoderLayer, LayerNorm, ResidualBlock2d, conv1d_same, groups_for};
+use crate::{PolicyError, Result};
+use candle_core::{D, Module, Tensor};
+use candle_nn::{Conv2dConfig, VarBuilder};
+use serde::{Deserialize, Serialize};
+
+/// A ResNet-style image trunk: a stride-2 stem, residual stages (the first block of each halves
+/// the resolution), global average pooling and a linear projection.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CnnConfig {
+    /// Output channels of the stem and of each stage.
+    pub channels: Vec<usize>,
+    /// Residual blocks per stage.
+    pub blocks_per_stage: usize,
+}
+
+impl CnnConfig {
+    /// Sized for a 2-core CPU: 16-32-64-128 channels, one block a stage.
+    pub fn small() -> Self {
+        Self {
+            channels: vec![16, 32, 64, 128],
+            blocks_per_stage: 1,
+        }
+    }
+
+    /// ResNet-18's widths and depth: 64-64-128-256-512, two blocks a stage.
+    pub fn resnet18() -> Self {
+        Self {
+            channels: vec![64, 64, 128, 256, 512],
+            blocks_per_stage: 2,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Cnn {
+    stem: candle_nn::Conv2d,
+    stem_norm: candle_nn::GroupNorm,
+    blocks: Vec<ResidualBlock2d>,
+    proj: candle_nn::Linear,
+}
+
+impl Cnn {
+    pub fn new(config: &CnnConfig, out_dim: usize, vb: VarBuilder) -> Result<Self> {
+        let Some((&stem_ch, stages)) = config.channels.split_first() else {
+            return Err(PolicyError::Config(
+                "a CNN needs at least one channel count".into(),
+            ));
+        };
+        let stem = candle_nn::conv2d_no_bias(
+            3,
+            stem_ch,
+            3,
+            Conv2dConfig {
+                padding: 1,
+                stride: 2,
+                ..Default::default()
+            },
+            vb.pp("stem"),
+        )?;
+        let stem_norm =
+            candle_nn::group_norm(groups_for(stem_ch), stem_ch, 1e-5, vb.pp("stem_norm"))?;
+        let mut blocks = Vec::new();
+        let mut input = stem_ch;
+        for (s, &output) in stages.iter().enumerate() {
+            for b in 0..config.blocks_per_stage.max(1) {
+                let stride = if b == 0 { 2 } else { 1 };
+                blocks.push(ResidualBlock2d::new(
+                    input,
+                    output,
+                    stride,
+                    vb.pp(format!("stage{s}.block{b}")),
+                )?);
+                input = output;
+            }
+        }
+        let proj = candle_nn::linear(input, out_dim, vb.pp("proj"))?;
+        Ok(Self {
+            stem,
+            stem_norm,
+            blocks,
+            proj,
+        })
+    }
+
+    /// Images [B, 3, H, W] in [0, 1] to features [B, out_dim].
+    pub fn forward(&self, images: &Tensor) -> Result<Tensor> {
+        let mut x = self
+            .stem_norm
+            .forward(&self.stem.forward(&((images - 0.5)? * 2.0)?)?)?
+            .relu()?;
+        for block in &self.blocks {
+            x = block.forward(&x)?;
+        }
+        let pooled = x.mean(D::Minus1)?.mean(D::Minus1)?;
+        Ok(self.proj.forward(&pooled)?)
+    }
+}
+
+/// The encoder's shape. `small` is the default, sized for a 2-core CPU; `paper` follows the paper.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EncoderConfig {
+    /// Camera views per observation.
+    pub views: usize,
+    /// One CNN for every view (true) or one per view.
+    pub shared_cnn: bool,
+    pub cnn: CnnConfig,
+    /// Whether tactile tokens are used: off gives the no-tactile condition with the same code.
+    pub tactile: bool,
+    /// Fingers (tactile pads) per observation.
+    pub fingers: usize,
+    /// Taxels per pad.
+    pub taxels: usize,
+    /// Channels of the two 1D convolutions over a pad's taxels.
+    pub tactile_channels: [usize; 2],
+    /// Width of the tokens inside the transformer.
+    pub token_dim: usize,
+    pub heads: usize,
+    pub layers: usize,
+    /// Learned query tokens of the decoder.
+    pub queries: usize,
+    /// Dimension d of the latent state x_t.
+    pub latent_dim: usize,
+}
+
+impl Default for EncoderConfig {
+    fn default() -> Self {
+        Self::small()
+    }
+}
+
+impl EncoderConfig {
+    pub fn small() -> Self {
+        Self {
+            views: 3,
+            shared_cnn: true,
+            cnn: CnnConfig::small(),
+            tactile: true,
+            fingers: 2,
+            taxels: 16,
+            tactile_channels: [16, 32],
+            token_dim: 64,
+            heads: 4,
+            layers: 2,
+            queries: 2,
+            latent_dim: 64,
+        }
+    }
+
+    pub fn paper() -> Self {
+        Self {
+            shared_cnn: false,
+            cnn: CnnConfig::resnet18(),
+            tactile_channels: [32, 64],
+            token_dim: 256,
+            heads: 8,
+            layers: 4,
+            queries: 4,
+            latent_dim: 256,
+            ..Self::small()
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(PolicyError::Config(m));
+        if self.views == 0 || self.queries == 0 || self.latent_dim == 0 || self.layers == 0 {
+            return bad("views, queries, layers and latent_dim must be positive".into());
+        }
+        if self.heads == 0 || self.token_dim % self.heads != 0 {
+            return bad(format!(
+                "token_dim {} is not divisible into {} heads",
+                self.token_dim, self.heads
+            ));
+        }
+        if self.tactile && (self.fingers == 0 || self.taxels == 0) {
+            return bad("tactile input needs fingers and taxels".into());
+        }
+        if self.cnn.channels.is_empty() {
+            return bad("the CNN needs channels".into());
+        }
+        Ok(())
+    }
+}
+
+/// One observation batch for the encoder.
+#[derive(Debug, Clone)]
+pub struct EncoderInput {
+    /// [B, views, 3, H, W], values in [0, 1].
+    pub images: Tensor,
+    /// [B, fingers, taxels], normalised readings; ignored when tactile is off.
+    pub tactile: Option<Tensor>,
+}
+
+#[derive(Debug, Clone)]
+pub struct TactileEncoder {
+    conv1: candle_nn::Conv1d,
+    conv2: candle_nn::Conv1d,
+    proj: candle_nn::Linear,
+}
+
+impl TactileEncoder {
+    fn new(config: &EncoderConfig, vb: VarBuilder) -> Result<Self> {
+        let [c1, c2] = config.tactile_channels;
+        Ok(Self {
+            conv1: conv1d_same(1, c1, 3, vb.pp("conv1"))?,
+            conv2: conv1d_same(c1, c2, 3, vb.pp("conv2"))?,
+            proj: candle_nn::linear(c2, config.token_dim, vb.pp("proj"))?,
+        })
+    }
+
+    /// [B, fingers, taxels] to tokens [B, fingers, token_dim].
+    fn forward(&self, tactile: &Tensor) -> Result<Tensor> {
+        let (b, fingers, taxels) = tactile.dims3()?;
+        let x = tactile.reshape((b * fingers, 1, taxels))?;
+        let x = self.conv1.forward(&x)?.relu()?;
+        let x = self.conv2.forward(&x)?.relu()?.mean(D::Minus1)?;
+        Ok(self.proj.forward(&x)?.reshape((b, fingers, ()))?)
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct ViTacT {
+    config: EncoderConfig,
+    cnns: Vec<Cnn>,
+    tactile: Option<TactileEncoder>,
+    /// Learned embedding of each token's source: one per view, then one per finger.
+    source_embedding: Tensor,
+    queries: Tensor,
+    layers: Vec<DecoderLayer>,
+    norm: LayerNorm,
+    out: candle_nn::Linear,
+}
+
+impl ViTacT {
+    pub fn new(config: &EncoderConfig, vb: VarBuilder) -> Result<Self> {
+        config.validate()?;
+        let cnn_count = if config.shared_cnn { 1 } else { config.views };
+        let cnns = (0..cnn_count)
+            .map(|i| Cnn::new(&config.cnn, config.token_dim, vb.pp(format!("cnn{i}"))))
+            .collect::<Result<_>>()?;
+        let tactile = config
+            .tactile
+            .then(|| TactileEncoder::new(config, vb.pp("tactile")))
+            .transpose()?;
+        let sources = config.views + if config.tactile { config.fingers } else { 0 };
+        let init = candle_nn::Init::Randn {
+            mean: 0.0,
+            stdev: 0.02,
+        };
+        Ok(Self {
+            source_embedding: vb.get_with_hints(
+                (sources, config.token_dim),
+                "source_embedding",
+                init,
+            )?,
+            queries: vb.get_with_hints((config.queries, config.token_dim), "queries", init)?,
+            layers: (0..config.layers)
+                .map(|i| {
+                    DecoderLayer::new(config.token_dim, config.heads, vb.pp(format!("layer{i}")))
+                })
+                .collect::<candle_core::Result<_>>()?,
+            norm: LayerNorm::new(config.token_dim, vb.pp("norm"))?,
+            out: candle_nn::linear(
+                config.queries * config.token_dim,
+                config.latent_dim,
+                vb.pp("out"),
+            )?,
+            config: config.clone(),
+            cnns,
+            tactile,
+        })
+    }
+
+    pub fn config(&self) -> &EncoderConfig {
+        &self.config
+    }
+
+    /// The latent state x_t, [B, latent_dim].
+    pub fn forward(&self, input: &EncoderInput) -> Result<Tensor> {
+        let dims = input.images.dims();
+        let &[b, views, 3, _, _] = dims else {
+            return Err(PolicyError::Shape {
+                name: "images",
+                got: dims.to_vec(),
+                expected: "[B, views, 3, H, W]".into(),
+            });
+        };
+        if views != self.config.views {
+            return Err(PolicyError::Shape {
+                name: "images",
+                got: dims.to_vec(),
+                expected: format!("{} views", self.config.views),
+            });
+        }
+        let view_tokens = if self.config.shared_cnn {
+            let flat = input.images.reshape((b * views, 3, dims[3], dims[4]))?;
+            self.cnns[0].forward(&flat)?.reshape((b, views, ()))?
+        } else {
+            let per_view = (0..views)
+                .map(|v| self.cnns[v].forward(&input.images.narrow(1, v, 1)?.squeeze(1)?))
+                .collect::<Result<Vec<_>>>()?;
+            Tensor::stack(&per_view, 1)?
+        };
+        let tokens = match (&self.tactile, &input.tactile) {
+            (Some(encoder), Some(tactile)) => {
+                let expected = [b, self.config.fingers, self.config.taxels];
+                if tactile.dims() != expected {
+                    return Err(PolicyError::Shape {
+                        name: "tactile",
+                        got: tactile.dims().to_vec(),
+                        expected: format!("{expected:?}"),
+                    });
+                }
+                Tensor::cat(&[view_tokens, encoder.forward(tactile)?], 1)?
+            }
+            (Some(_), None) => {
+                return Err(PolicyError::Shape {
+                    name: "tactile",
+                    got: vec![],
+                    expected: "a tactile tensor (tactile is on)".into(),
+                });
+            }
+            (None, _) => view_tokens,
+        };
+        let context = tokens.broadcast_add(&self.source_embedding.unsqueeze(0)?)?;
+        let mut queries = self.queries.unsqueeze(0)?.repeat((b, 1, 1))?;
+        for layer in &self.layers {
+            queries = layer.forward(&queries, &context)?;
+        }
+        let queries = self.norm.forward(&queries)?.reshape((b, ()))?;
+        Ok(self.out.forward(&queries)?)
+    }
+}

@@ -1,0 +1,234 @@
+//! Building blocks, each a plain struct built from a `VarBuilder` with one `forward`. Everything
+//! here is differentiable: candle's fused `LayerNorm`/`softmax_last_dim` paths drop gradients
+//! silently, so this module uses explicit ops instead.
+
+use candle_core::{D, Module, Result, Tensor};
+use candle_nn::{Conv1dConfig, Conv2dConfig, VarBuilder};
+
+/// Layer normalisation over the last dimension, written out so that gradients flow.
+#[derive(Debug, Clone)]
+pub struct LayerNorm {
+    weight: Tensor,
+    bias: Tensor,
+    eps: f64,
+}
+
+impl LayerNorm {
+    pub fn new(dim: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            weight: vb.get_with_hints(dim, "weight", candle_nn::Init::Const(1.0))?,
+            bias: vb.get_with_hints(dim, "bias", candle_nn::Init::Const(0.0))?,
+            eps: 1e-5,
+        })
+    }
+}
+
+impl Module for LayerNorm {
+    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
+        let mean = xs.mean_keepdim(D::Minus1)?;
+        let centred = xs.broadcast_sub(&mean)?;
+        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+        centred
+            .broadcast_div(&(var + self.eps)?.sqrt()?)?
+            .broadcast_mul(&self.weight)?
+            .broadcast_add(&self.bias)
+    }
+}
+
+/// Mish, x * tanh(softplus(x)), as in Diffusion Policy's U-Net.
+pub fn mish(xs: &Tensor) -> Result<Tensor> {
+    // softplus(x) = max(x, 0) + ln(1 + exp(-|x|)), stable for large |x|.
+    let softplus = (xs.relu()? + (xs.abs()?.neg()?.exp()? + 1.0)?.log()?)?;
+    xs * softplus.tanh()?
+}
+
+/// Two linear layers with a GELU between.
+#[derive(Debug, Clone)]
+pub struct Mlp {
+    fc1: candle_nn::Linear,
+    fc2: candle_nn::Linear,
+}
+
+impl Mlp {
+    pub fn new(input: usize, hidden: usize, output: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            fc1: candle_nn::linear(input, hidden, vb.pp("fc1"))?,
+            fc2: candle_nn::linear(hidden, output, vb.pp("fc2"))?,
+        })
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
+        self.fc2.forward(&self.fc1.forward(xs)?.gelu_erf()?)
+    }
+}
+
+/// Multi-head attention of `queries` [B, Q, dim] over `keys` [B, K, dim].
+#[derive(Debug, Clone)]
+pub struct Attention {
+    q: candle_nn::Linear,
+    k: candle_nn::Linear,
+    v: candle_nn::Linear,
+    out: candle_nn::Linear,
+    heads: usize,
+}
+
+impl Attention {
+    pub fn new(dim: usize, heads: usize, vb: VarBuilder) -> Result<Self> {
+        if heads == 0 || dim % heads != 0 {
+            candle_core::bail!("attention width {dim} is not divisible into {heads} heads")
+        }
+        Ok(Self {
+            q: candle_nn::linear(dim, dim, vb.pp("q"))?,
+            k: candle_nn::linear(dim, dim, vb.pp("k"))?,
+            v: candle_nn::linear(dim, dim, vb.pp("v"))?,
+            out: candle_nn::linear(dim, dim, vb.pp("out"))?,
+            heads,
+        })
+    }
+
+    pub fn forward(&self, queries: &Tensor, keys: &Tensor) -> Result<Tensor> {
+        let (b, nq, dim) = queries.dims3()?;
+        let nk = keys.dim(1)?;
+        let hd = dim / self.heads;
+        let split = |x: Tensor, n: usize| {
+            x.reshape((b, n, self.heads, hd))?
+                .transpose(1, 2)?
+                .contiguous()
+        };
+        let q = split(self.q.forward(queries)?, nq)?;
+        let k = split(self.k.forward(keys)?, nk)?;
+        let v = split(self.v.forward(keys)?, nk)?;
+        let scores = (q.matmul(&k.t()?)? / (hd as f64).sqrt())?;
+        let weights = candle_nn::ops::softmax(&scores, D::Minus1)?;
+        let mixed = weights.matmul(&v)?.transpose(1, 2)?.reshape((b, nq, dim))?;
+        self.out.forward(&mixed)
+    }
+}
+
+/// A transformer decoder layer: self-attention among the queries, cross-attention to the context
+/// tokens, then an MLP, each pre-normalised and residual.
+#[derive(Debug, Clone)]
+pub struct DecoderLayer {
+    norm_self: LayerNorm,
+    self_attn: Attention,
+    norm_cross: LayerNorm,
+    norm_context: LayerNorm,
+    cross_attn: Attention,
+    norm_mlp: LayerNorm,
+    mlp: Mlp,
+}
+
+impl DecoderLayer {
+    pub fn new(dim: usize, heads: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            norm_self: LayerNorm::new(dim, vb.pp("norm_self"))?,
+            self_attn: Attention::new(dim, heads, vb.pp("self_attn"))?,
+            norm_cross: LayerNorm::new(dim, vb.pp("norm_cross"))?,
+            norm_context: LayerNorm::new(dim, vb.pp("norm_context"))?,
+            cross_attn: Attention::new(dim, heads, vb.pp("cross_attn"))?,
+            norm_mlp: LayerNorm::new(dim, vb.pp("norm_mlp"))?,
+            mlp: Mlp::new(dim, 4 * dim, dim, vb.pp("mlp"))?,
+        })
+    }
+
+    pub fn forward(&self, queries: &Tensor, context: &Tensor) -> Result<Tensor> {
+        let q = self.norm_self.forward(queries)?;
+        let x = (queries + self.self_attn.forward(&q, &q)?)?;
+        let context = self.norm_context.forward(context)?;
+        let x = (&x
+            + self
+                .cross_attn
+                .forward(&self.norm_cross.forward(&x)?, &context)?)?;
+        &x + self.mlp.forward(&self.norm_mlp.forward(&x)?)?
+    }
+}
+
+/// Number of GroupNorm groups for `channels`: 8 where it divides, as in Diffusion Policy.
+pub fn groups_for(channels: usize) -> usize {
+    [8, 4, 2, 1]
+        .into_iter()
+        .find(|g| channels % g == 0)
+        .unwrap_or(1)
+}
+
+/// A ResNet basic block: conv3x3(stride) - GN - ReLU - conv3x3 - GN, plus a projected skip.
+#[derive(Debug, Clone)]
+pub struct ResidualBlock2d {
+    conv1: candle_nn::Conv2d,
+    norm1: candle_nn::GroupNorm,
+    conv2: candle_nn::Conv2d,
+    norm2: candle_nn::GroupNorm,
+    skip: Option<candle_nn::Conv2d>,
+}
+
+impl ResidualBlock2d {
+    pub fn new(input: usize, output: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
+        let conv = |i, o, s, vb| {
+            candle_nn::conv2d_no_bias(
+                i,
+                o,
+                3,
+                Conv2dConfig {
+                    padding: 1,
+                    stride: s,
+                    ..Default::default()
+                },
+                vb,
+            )
+        };
+        let skip = if stride != 1 || input != output {
+            Some(candle_nn::conv2d_no_bias(
+                input,
+                output,
+                1,
+                Conv2dConfig {
+                    stride,
+                    ..Default::default()
+                },
+                vb.pp("skip"),
+            )?)
+        } else {
+            None
+        };
+        Ok(Self {
+            conv1: conv(input, output, stride, vb.pp("conv1"))?,
+            norm1: candle_nn::group_norm(groups_for(output), output, 1e-5, vb.pp("norm1"))?,
+            conv2: conv(output, output, 1, vb.pp("conv2"))?,
+            norm2: candle_nn::group_norm(groups_for(output), output, 1e-5, vb.pp("norm2"))?,
+            skip,
+        })
+    }
+}
+
+impl Module for ResidualBlock2d {
+    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
+        let h = self.norm1.forward(&self.conv1.forward(xs)?)?.relu()?;
+        let h = self.norm2.forward(&self.conv2.forward(&h)?)?;
+        let skip = match &self.skip {
+            Some(conv) => conv.forward(xs)?,
+            None => xs.clone(),
+        };
+        (h + skip)?.relu()
+    }
+}
+
+/// A 1D convolution with "same" padding for odd kernels.
+pub fn conv1d_same(
+    input: usize,
+    output: usize,
+    kernel: usize,
+    vb: VarBuilder,
+) -> Result<candle_nn::Conv1d> {
+    candle_nn::conv1d(
+        input,
+        output,
+        kernel,
+        Conv1dConfig {
+            padding: kernel / 2,
+            ..Default::default()
+        },
+        vb,
+    )
+}

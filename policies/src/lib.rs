@@ -1,0 +1,33 @@
+//! The learning stack of JIF bench, on candle. Pure machine learning: it builds and tests without
+//! MuJoCo.
+//!
+//! - [`encoder`]: the ViTacT visuo-tactile encoder (one token per camera view from a ResNet-style
+//!   CNN, tactile tokens from 1D convolutions, fused by a transformer decoder).
+//! - [`jif`] and [`tcl`]: encoder pre-training on action-free human demonstrations, by joint inverse
+//!   and forward dynamics with an EMA teacher (the paper's method) or by time-contrastive learning
+//!   (the R3M-style baseline). [`losses`] holds their losses.
+//! - [`diffusion`] and [`unet`]: the DDPM/DDIM noise schedule and the 1D conditional U-Net of the
+//!   diffusion policy.
+//! - [`params`], [`optim`], [`rng`], [`checkpoint`]: seeded parameters, AdamW with saveable state,
+//!   the project's own RNG (candle's CPU device cannot be seeded) and atomic safetensors
+//!   checkpoints.
+//!
+//! Tensors are f32 and channel-first; batch is always the first dimension.
+
+pub mod checkpoint;
+pub mod diffusion;
+pub mod encoder;
+mod error;
+pub mod jif;
+pub mod layers;
+pub mod losses;
+pub mod optim;
+pub mod params;
+pub mod rng;
+pub mod tcl;
+pub mod unet;
+
+pub use error::PolicyError;
+
+/// Results of this crate.
+pub type Result<T> = std::result::Result<T, PolicyError>;
