@@ -1,1 +1,211 @@
-pub fn x() {}
+//! JIF pre-training: joint inverse and forward dynamics in latent space, on action-free human
+//! demonstrations.
+//!
+//! The student encoder maps o_t and o_{t+F} to x_t and x_{t+F}. The inverse dynamics model
+//! h(z_t | x_t, x_{t+F}) is a Gaussian over a low-dimensional latent action (reparameterised
+//! sample, KL to N(0, I) weighted by beta); the forward dynamics model f(x_t, z_t) predicts
+//! x_{t+F}. The target comes from an EMA teacher encoder with stop-gradient. Loss: the DynaMo loss
+//! (1 - cosine + lambda * covariance regulariser) plus beta * KL.
+
+use crate::encoder::{EncoderConfig, EncoderInput, ViTacT};
+use crate::layers::Mlp;
+use crate::losses::{dynamo_loss, kl_standard_normal};
+use crate::params::Params;
+use crate::rng::Rng;
+use crate::{PolicyError, Result};
+use candle_core::{Module, Tensor};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JifConfig {
+    pub encoder: EncoderConfig,
+    /// Dimension of the latent action z_t.
+    pub latent_action_dim: usize,
+    /// Hidden width of the inverse and forward dynamics MLPs.
+    pub hidden_dim: usize,
+    /// Frames between o_t and o_{t+F}.
+    pub frame_offset: usize,
+    /// Weight of the KL term.
+    pub beta: f64,
+    /// Weight of the covariance regulariser.
+    pub lambda: f64,
+    /// Teacher EMA rate at the start and at the end of training (cosine schedule between).
+    pub ema_start: f64,
+    pub ema_end: f64,
+}
+
+impl Default for JifConfig {
+    fn default() -> Self {
+        Self {
+            encoder: EncoderConfig::small(),
+            latent_action_dim: 8,
+            hidden_dim: 256,
+            frame_offset: 6,
+            beta: 1e-3,
+            lambda: 0.04,
+            ema_start: 0.99,
+            ema_end: 1.0,
+        }
+    }
+}
+
+impl JifConfig {
+    pub fn paper() -> Self {
+        Self {
+            encoder: EncoderConfig::paper(),
+            hidden_dim: 1024,
+            latent_action_dim: 16,
+            ..Self::default()
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        self.encoder.validate()?;
+        let ema_ok = |r: f64| (0.0..=1.0).contains(&r);
+        if self.latent_action_dim == 0 || self.hidden_dim == 0 || self.frame_offset == 0 {
+            return Err(PolicyError::Config(
+                "latent_action_dim, hidden_dim and frame_offset must be positive".into(),
+            ));
+        }
+        if !(self.beta >= 0.0
+            && self.lambda >= 0.0
+            && ema_ok(self.ema_start)
+            && ema_ok(self.ema_end))
+        {
+            return Err(PolicyError::Config(
+                "beta and lambda must be >= 0 and the EMA rates in [0, 1]".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The teacher's EMA rate at `step` of `total`: cosine from `ema_start` to `ema_end`.
+    pub fn ema_rate(&self, step: u64, total: u64) -> f64 {
+        let progress = if total == 0 {
+            1.0
+        } else {
+            (step as f64 / total as f64).min(1.0)
+        };
+        self.ema_end
+            - (self.ema_end - self.ema_start) * ((std::f64::consts::PI * progress).cos() + 1.0)
+                / 2.0
+    }
+}
+
+/// The trainable part: the student encoder and the two dynamics models.
+#[derive(Debug, Clone)]
+pub struct JifModel {
+    pub encoder: ViTacT,
+    inverse: Mlp,
+    forward_dynamics: Mlp,
+    latent_action_dim: usize,
+}
+
+/// The loss terms of one batch.
+#[derive(Debug, Clone)]
+pub struct JifLoss {
+    pub total: Tensor,
+    pub cosine: Tensor,
+    pub covariance: Tensor,
+    pub kl: Tensor,
+    /// The student's x_t, for collapse diagnostics.
+    pub latents: Tensor,
+}
+
+impl JifModel {
+    pub fn new(config: &JifConfig, vb: candle_nn::VarBuilder) -> Result<Self> {
+        config.validate()?;
+        let d = config.encoder.latent_dim;
+        let z = config.latent_action_dim;
+        Ok(Self {
+            encoder: ViTacT::new(&config.encoder, vb.pp("encoder"))?,
+            inverse: Mlp::new(2 * d, config.hidden_dim, 2 * z, vb.pp("inverse"))?,
+            forward_dynamics: Mlp::new(d + z, config.hidden_dim, d, vb.pp("forward"))?,
+            latent_action_dim: z,
+        })
+    }
+
+    /// The loss for observations `now` (o_t) and `later` (o_{t+F}); `teacher` encodes the target.
+    /// The reparameterisation noise comes from `rng`.
+    pub fn loss(
+        &self,
+        config: &JifConfig,
+        teacher: &ViTacT,
+        now: &EncoderInput,
+        later: &EncoderInput,
+        rng: &mut Rng,
+    ) -> Result<JifLoss> {
+        let b = now.images.dim(0)?;
+        let both = EncoderInput {
+            images: Tensor::cat(&[&now.images, &later.images], 0)?,
+            tactile: match (&now.tactile, &later.tactile) {
+                (Some(a), Some(c)) => Some(Tensor::cat(&[a, c], 0)?),
+                _ => None,
+            },
+        };
+        let x = self.encoder.forward(&both)?;
+        let (x_t, x_later) = (x.narrow(0, 0, b)?, x.narrow(0, b, b)?);
+        let stats = self.inverse.forward(&Tensor::cat(&[&x_t, &x_later], 1)?)?;
+        let z = self.latent_action_dim;
+        let (mu, logvar) = (
+            stats.narrow(1, 0, z)?,
+            stats.narrow(1, z, z)?.clamp(-10.0f32, 10.0f32)?,
+        );
+        let eps = rng.normal_tensor((b, z), 0.0, 1.0, mu.device())?;
+        let z_t = (&mu + (logvar.affine(0.5, 0.0)?.exp()? * eps)?)?;
+        let predicted = self
+            .forward_dynamics
+            .forward(&Tensor::cat(&[&x_t, &z_t], 1)?)?;
+        let target = teacher.forward(later)?.detach();
+        let (dynamo, cosine, covariance) = dynamo_loss(&predicted, &target, config.lambda)?;
+        let kl = kl_standard_normal(&mu, &logvar)?;
+        let total = (dynamo + (&kl * config.beta)?)?;
+        Ok(JifLoss {
+            total,
+            cosine,
+            covariance,
+            kl,
+            latents: x_t,
+        })
+    }
+}
+
+/// A JIF learner: the student (trained) and the teacher (an EMA of the student).
+#[derive(Debug)]
+pub struct Jif {
+    pub config: JifConfig,
+    pub student_params: Params,
+    pub teacher_params: Params,
+    pub student: JifModel,
+    pub teacher: ViTacT,
+}
+
+impl Jif {
+    /// A student initialised from `seed` and a teacher that starts as its copy.
+    pub fn new(config: JifConfig, seed: u64, device: &candle_core::Device) -> Result<Self> {
+        let student_params = Params::new(seed, device);
+        let student = JifModel::new(&config, student_params.var_builder())?;
+        let teacher_params = Params::new(seed, device);
+        let teacher = ViTacT::new(&config.encoder, teacher_params.var_builder().pp("encoder"))?;
+        let student_encoder = student_params
+            .tensors()?
+            .into_iter()
+            .filter(|(k, _)| k.starts_with("encoder."))
+            .collect();
+        teacher_params.load_tensors(&student_encoder)?;
+        Ok(Self {
+            config,
+            student_params,
+            teacher_params,
+            student,
+            teacher,
+        })
+    }
+
+    /// Moves the teacher towards the student's encoder at the scheduled rate. The teacher's
+    /// variables are the student's `encoder.*`, so the EMA pairs them by name.
+    pub fn update_teacher(&self, step: u64, total: u64) -> Result<()> {
+        self.teacher_params
+            .ema_update(&self.student_params, self.config.ema_rate(step, total))
+    }
+}

@@ -81,7 +81,8 @@ impl Attention {
         }
         Ok(Self {
             q: candle_nn::linear(dim, dim, vb.pp("q"))?,
-            k: candle_nn::linear(dim, dim, vb.pp("k"))?,
+            // No key bias: softmax is invariant to it, so it could never learn.
+            k: candle_nn::linear_no_bias(dim, dim, vb.pp("k"))?,
             v: candle_nn::linear(dim, dim, vb.pp("v"))?,
             out: candle_nn::linear(dim, dim, vb.pp("out"))?,
             heads,
