@@ -50,16 +50,11 @@ struct SceneState<'a> {
 
 pub fn run(args: SceneArgs) -> Result<()> {
     let object = args.object.unwrap_or(args.task.objects()[0]);
-    let config = SimConfig {
-        image_width: args.image_size,
-        image_height: args.image_size,
-        ..SimConfig::default()
-    };
+    let config = SimConfig { image_width: args.image_size, image_height: args.image_size, ..SimConfig::default() };
     let mut env = Env::new(config)?;
     let observation = env.reset(args.task, object, args.embodiment, args.seed)?;
     let large = env.render_views(args.large_size, args.large_size)?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     for ((camera, small), large) in CameraName::ALL.iter().zip(&observation.images).zip(&large) {
         small.save_png(&args.out.join(format!("{}.png", camera.name())))?;
         large.save_png(&args.out.join(format!("{}_large.png", camera.name())))?;

@@ -17,11 +17,7 @@ pub struct ScheduleConfig {
 
 impl Default for ScheduleConfig {
     fn default() -> Self {
-        Self {
-            train_steps: 100,
-            inference_steps: 10,
-            clip_sample: true,
-        }
+        Self { train_steps: 100, inference_steps: 10, clip_sample: true }
     }
 }
 
@@ -35,9 +31,7 @@ pub struct NoiseSchedule {
 
 /// The squaredcos_cap_v2 signal level at fraction `t` of the way (Nichol & Dhariwal, 2021).
 fn alpha_bar(t: f64) -> f64 {
-    ((t + 0.008) / 1.008 * std::f64::consts::FRAC_PI_2)
-        .cos()
-        .powi(2)
+    ((t + 0.008) / 1.008 * std::f64::consts::FRAC_PI_2).cos().powi(2)
 }
 
 impl NoiseSchedule {
@@ -50,10 +44,7 @@ impl NoiseSchedule {
             )));
         }
         let betas: Vec<f64> = (0..n)
-            .map(|i| {
-                (1.0 - alpha_bar((i + 1) as f64 / n as f64) / alpha_bar(i as f64 / n as f64))
-                    .min(0.999)
-            })
+            .map(|i| (1.0 - alpha_bar((i + 1) as f64 / n as f64) / alpha_bar(i as f64 / n as f64)).min(0.999))
             .collect();
         let alphas_cumprod = betas
             .iter()
@@ -62,11 +53,7 @@ impl NoiseSchedule {
                 Some(*acc)
             })
             .collect();
-        Ok(Self {
-            config,
-            betas,
-            alphas_cumprod,
-        })
+        Ok(Self { config, betas, alphas_cumprod })
     }
 
     pub fn config(&self) -> &ScheduleConfig {
@@ -94,14 +81,8 @@ impl NoiseSchedule {
         }
         let mut shape = vec![1; x0.rank()];
         shape[0] = b;
-        let signal: Vec<f32> = timesteps
-            .iter()
-            .map(|&t| self.alphas_cumprod[t].sqrt() as f32)
-            .collect();
-        let noise_level: Vec<f32> = timesteps
-            .iter()
-            .map(|&t| (1.0 - self.alphas_cumprod[t]).sqrt() as f32)
-            .collect();
+        let signal: Vec<f32> = timesteps.iter().map(|&t| self.alphas_cumprod[t].sqrt() as f32).collect();
+        let noise_level: Vec<f32> = timesteps.iter().map(|&t| (1.0 - self.alphas_cumprod[t]).sqrt() as f32).collect();
         let signal = Tensor::from_vec(signal, shape.as_slice(), x0.device())?;
         let noise_level = Tensor::from_vec(noise_level, shape.as_slice(), x0.device())?;
         Ok((x0.broadcast_mul(&signal)? + noise.broadcast_mul(&noise_level)?)?)
@@ -110,10 +91,7 @@ impl NoiseSchedule {
     /// The DDIM timesteps, from noisiest to cleanest ("leading" spacing: 90, 80, ..., 0 for 10 of 100).
     pub fn inference_timesteps(&self) -> Vec<usize> {
         let ratio = self.config.train_steps / self.config.inference_steps;
-        (0..self.config.inference_steps)
-            .rev()
-            .map(|i| i * ratio)
-            .collect()
+        (0..self.config.inference_steps).rev().map(|i| i * ratio).collect()
     }
 
     /// One deterministic DDIM step (eta = 0) from `sample` at `t`, given the predicted noise.
@@ -121,9 +99,7 @@ impl NoiseSchedule {
         let ratio = self.config.train_steps / self.config.inference_steps;
         let ab_t = self.alphas_cumprod[t];
         // set_alpha_to_one: the step past t = 0 lands on the clean sample.
-        let ab_prev = t
-            .checked_sub(ratio)
-            .map_or(1.0, |prev| self.alphas_cumprod[prev]);
+        let ab_prev = t.checked_sub(ratio).map_or(1.0, |prev| self.alphas_cumprod[prev]);
         let mut x0 = ((sample - (predicted_noise * (1.0 - ab_t).sqrt())?)? / ab_t.sqrt())?;
         if self.config.clip_sample {
             x0 = x0.clamp(-1.0f32, 1.0f32)?;
@@ -150,20 +126,11 @@ mod tests {
         assert_eq!(ab.len(), 100);
         for (i, &value) in ab.iter().enumerate().take(99) {
             let closed = alpha_bar((i + 1) as f64 / 100.0) / alpha_bar(0.0);
-            assert!(
-                (value - closed).abs() < 1e-9,
-                "step {i}: {value} vs {closed}"
-            );
+            assert!((value - closed).abs() < 1e-9, "step {i}: {value} vs {closed}");
         }
-        assert!(
-            (schedule.betas()[99] - 0.999).abs() < 1e-12,
-            "the last beta is capped"
-        );
+        assert!((schedule.betas()[99] - 0.999).abs() < 1e-12, "the last beta is capped");
         assert!(ab.windows(2).all(|w| w[1] < w[0]));
-        assert_eq!(
-            schedule.inference_timesteps(),
-            vec![90, 80, 70, 60, 50, 40, 30, 20, 10, 0]
-        );
+        assert_eq!(schedule.inference_timesteps(), vec![90, 80, 70, 60, 50, 40, 30, 20, 10, 0]);
     }
 
     #[test]
@@ -171,11 +138,7 @@ mod tests {
         let schedule = NoiseSchedule::new(ScheduleConfig::default()).expect("schedule");
         let x0 = Tensor::ones((2, 3), candle_core::DType::F32, &Device::Cpu).expect("x0");
         let noise = x0.zeros_like().expect("zeros");
-        let noisy = schedule
-            .add_noise(&x0, &noise, &[0, 50])
-            .expect("noise")
-            .to_vec2::<f32>()
-            .expect("vec");
+        let noisy = schedule.add_noise(&x0, &noise, &[0, 50]).expect("noise").to_vec2::<f32>().expect("vec");
         assert!((f64::from(noisy[0][0]) - schedule.alphas_cumprod()[0].sqrt()).abs() < 1e-6);
         assert!((f64::from(noisy[1][2]) - schedule.alphas_cumprod()[50].sqrt()).abs() < 1e-6);
         assert!(schedule.add_noise(&x0, &noise, &[0, 100]).is_err());
@@ -183,11 +146,8 @@ mod tests {
 
     #[test]
     fn ddim_with_the_true_noise_recovers_the_clean_sample() {
-        let schedule = NoiseSchedule::new(ScheduleConfig {
-            clip_sample: false,
-            ..ScheduleConfig::default()
-        })
-        .expect("schedule");
+        let schedule =
+            NoiseSchedule::new(ScheduleConfig { clip_sample: false, ..ScheduleConfig::default() }).expect("schedule");
         let x0 = Tensor::new(&[[0.3f32, -0.7]], &Device::Cpu).expect("x0");
         let noise = Tensor::new(&[[1.1f32, 0.4]], &Device::Cpu).expect("noise");
         let mut sample = schedule.add_noise(&x0, &noise, &[90]).expect("noisy");
@@ -195,9 +155,6 @@ mod tests {
             sample = schedule.ddim_step(&sample, &noise, t).expect("step");
         }
         let out = sample.to_vec2::<f32>().expect("vec");
-        assert!(
-            (out[0][0] - 0.3).abs() < 1e-4 && (out[0][1] + 0.7).abs() < 1e-4,
-            "{out:?}"
-        );
+        assert!((out[0][0] - 0.3).abs() < 1e-4 && (out[0][1] + 0.7).abs() < 1e-4, "{out:?}");
     }
 }

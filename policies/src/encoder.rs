@@ -21,18 +21,12 @@ pub struct CnnConfig {
 impl CnnConfig {
     /// Sized for a 2-core CPU: 16-32-64-128 channels, one block a stage.
     pub fn small() -> Self {
-        Self {
-            channels: vec![16, 32, 64, 128],
-            blocks_per_stage: 1,
-        }
+        Self { channels: vec![16, 32, 64, 128], blocks_per_stage: 1 }
     }
 
     /// ResNet-18's widths and depth: 64-64-128-256-512, two blocks a stage.
     pub fn resnet18() -> Self {
-        Self {
-            channels: vec![64, 64, 128, 256, 512],
-            blocks_per_stage: 2,
-        }
+        Self { channels: vec![64, 64, 128, 256, 512], blocks_per_stage: 2 }
     }
 }
 
@@ -47,52 +41,32 @@ pub struct Cnn {
 impl Cnn {
     pub fn new(config: &CnnConfig, out_dim: usize, vb: VarBuilder) -> Result<Self> {
         let Some((&stem_ch, stages)) = config.channels.split_first() else {
-            return Err(PolicyError::Config(
-                "a CNN needs at least one channel count".into(),
-            ));
+            return Err(PolicyError::Config("a CNN needs at least one channel count".into()));
         };
         let stem = candle_nn::conv2d_no_bias(
             3,
             stem_ch,
             3,
-            Conv2dConfig {
-                padding: 1,
-                stride: 2,
-                ..Default::default()
-            },
+            Conv2dConfig { padding: 1, stride: 2, ..Default::default() },
             vb.pp("stem"),
         )?;
-        let stem_norm =
-            candle_nn::group_norm(groups_for(stem_ch), stem_ch, 1e-5, vb.pp("stem_norm"))?;
+        let stem_norm = candle_nn::group_norm(groups_for(stem_ch), stem_ch, 1e-5, vb.pp("stem_norm"))?;
         let mut blocks = Vec::new();
         let mut input = stem_ch;
         for (s, &output) in stages.iter().enumerate() {
             for b in 0..config.blocks_per_stage.max(1) {
                 let stride = if b == 0 { 2 } else { 1 };
-                blocks.push(ResidualBlock2d::new(
-                    input,
-                    output,
-                    stride,
-                    vb.pp(format!("stage{s}.block{b}")),
-                )?);
+                blocks.push(ResidualBlock2d::new(input, output, stride, vb.pp(format!("stage{s}.block{b}")))?);
                 input = output;
             }
         }
         let proj = candle_nn::linear(input, out_dim, vb.pp("proj"))?;
-        Ok(Self {
-            stem,
-            stem_norm,
-            blocks,
-            proj,
-        })
+        Ok(Self { stem, stem_norm, blocks, proj })
     }
 
     /// Images [B, 3, H, W] in [0, 1] to features [B, out_dim].
     pub fn forward(&self, images: &Tensor) -> Result<Tensor> {
-        let mut x = self
-            .stem_norm
-            .forward(&self.stem.forward(&((images - 0.5)? * 2.0)?)?)?
-            .relu()?;
+        let mut x = self.stem_norm.forward(&self.stem.forward(&((images - 0.5)? * 2.0)?)?)?.relu()?;
         for block in &self.blocks {
             x = block.forward(&x)?;
         }
@@ -170,11 +144,8 @@ impl EncoderConfig {
         if self.views == 0 || self.queries == 0 || self.latent_dim == 0 || self.layers == 0 {
             return bad("views, queries, layers and latent_dim must be positive".into());
         }
-        if self.heads == 0 || self.token_dim % self.heads != 0 {
-            return bad(format!(
-                "token_dim {} is not divisible into {} heads",
-                self.token_dim, self.heads
-            ));
+        if self.heads == 0 || !self.token_dim.is_multiple_of(self.heads) {
+            return bad(format!("token_dim {} is not divisible into {} heads", self.token_dim, self.heads));
         }
         if self.tactile && (self.fingers == 0 || self.taxels == 0) {
             return bad("tactile input needs fingers and taxels".into());
@@ -197,8 +168,8 @@ pub struct EncoderInput {
 
 #[derive(Debug, Clone)]
 pub struct TactileEncoder {
-    conv1: candle_nn::Conv1d,
-    conv2: candle_nn::Conv1d,
+    conv1: crate::layers::Conv1d,
+    conv2: crate::layers::Conv1d,
     proj: candle_nn::Linear,
 }
 
@@ -242,33 +213,17 @@ impl ViTacT {
         let cnns = (0..cnn_count)
             .map(|i| Cnn::new(&config.cnn, config.token_dim, vb.pp(format!("cnn{i}"))))
             .collect::<Result<_>>()?;
-        let tactile = config
-            .tactile
-            .then(|| TactileEncoder::new(config, vb.pp("tactile")))
-            .transpose()?;
+        let tactile = config.tactile.then(|| TactileEncoder::new(config, vb.pp("tactile"))).transpose()?;
         let sources = config.views + if config.tactile { config.fingers } else { 0 };
-        let init = candle_nn::Init::Randn {
-            mean: 0.0,
-            stdev: 0.02,
-        };
+        let init = candle_nn::Init::Randn { mean: 0.0, stdev: 0.02 };
         Ok(Self {
-            source_embedding: vb.get_with_hints(
-                (sources, config.token_dim),
-                "source_embedding",
-                init,
-            )?,
+            source_embedding: vb.get_with_hints((sources, config.token_dim), "source_embedding", init)?,
             queries: vb.get_with_hints((config.queries, config.token_dim), "queries", init)?,
             layers: (0..config.layers)
-                .map(|i| {
-                    DecoderLayer::new(config.token_dim, config.heads, vb.pp(format!("layer{i}")))
-                })
+                .map(|i| DecoderLayer::new(config.token_dim, config.heads, vb.pp(format!("layer{i}"))))
                 .collect::<candle_core::Result<_>>()?,
             norm: LayerNorm::new(config.token_dim, vb.pp("norm"))?,
-            out: candle_nn::linear(
-                config.queries * config.token_dim,
-                config.latent_dim,
-                vb.pp("out"),
-            )?,
+            out: candle_nn::linear(config.queries * config.token_dim, config.latent_dim, vb.pp("out"))?,
             config: config.clone(),
             cnns,
             tactile,

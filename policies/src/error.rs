@@ -8,11 +8,7 @@ pub enum PolicyError {
     #[error("invalid configuration: {0}")]
     Config(String),
     #[error("input {name} has shape {got:?}, expected {expected}")]
-    Shape {
-        name: &'static str,
-        got: Vec<usize>,
-        expected: String,
-    },
+    Shape { name: &'static str, got: Vec<usize>, expected: String },
     #[error("checkpoint {path}: {problem}")]
     Checkpoint { path: PathBuf, problem: String },
     #[error("training diverged at step {step}: {what} is not finite")]

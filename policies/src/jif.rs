@@ -51,44 +51,25 @@ impl Default for JifConfig {
 
 impl JifConfig {
     pub fn paper() -> Self {
-        Self {
-            encoder: EncoderConfig::paper(),
-            hidden_dim: 1024,
-            latent_action_dim: 16,
-            ..Self::default()
-        }
+        Self { encoder: EncoderConfig::paper(), hidden_dim: 1024, latent_action_dim: 16, ..Self::default() }
     }
 
     pub fn validate(&self) -> Result<()> {
         self.encoder.validate()?;
         let ema_ok = |r: f64| (0.0..=1.0).contains(&r);
         if self.latent_action_dim == 0 || self.hidden_dim == 0 || self.frame_offset == 0 {
-            return Err(PolicyError::Config(
-                "latent_action_dim, hidden_dim and frame_offset must be positive".into(),
-            ));
+            return Err(PolicyError::Config("latent_action_dim, hidden_dim and frame_offset must be positive".into()));
         }
-        if !(self.beta >= 0.0
-            && self.lambda >= 0.0
-            && ema_ok(self.ema_start)
-            && ema_ok(self.ema_end))
-        {
-            return Err(PolicyError::Config(
-                "beta and lambda must be >= 0 and the EMA rates in [0, 1]".into(),
-            ));
+        if !(self.beta >= 0.0 && self.lambda >= 0.0 && ema_ok(self.ema_start) && ema_ok(self.ema_end)) {
+            return Err(PolicyError::Config("beta and lambda must be >= 0 and the EMA rates in [0, 1]".into()));
         }
         Ok(())
     }
 
     /// The teacher's EMA rate at `step` of `total`: cosine from `ema_start` to `ema_end`.
     pub fn ema_rate(&self, step: u64, total: u64) -> f64 {
-        let progress = if total == 0 {
-            1.0
-        } else {
-            (step as f64 / total as f64).min(1.0)
-        };
-        self.ema_end
-            - (self.ema_end - self.ema_start) * ((std::f64::consts::PI * progress).cos() + 1.0)
-                / 2.0
+        let progress = if total == 0 { 1.0 } else { (step as f64 / total as f64).min(1.0) };
+        self.ema_end - (self.ema_end - self.ema_start) * ((std::f64::consts::PI * progress).cos() + 1.0) / 2.0
     }
 }
 
@@ -147,26 +128,15 @@ impl JifModel {
         let (x_t, x_later) = (x.narrow(0, 0, b)?, x.narrow(0, b, b)?);
         let stats = self.inverse.forward(&Tensor::cat(&[&x_t, &x_later], 1)?)?;
         let z = self.latent_action_dim;
-        let (mu, logvar) = (
-            stats.narrow(1, 0, z)?,
-            stats.narrow(1, z, z)?.clamp(-10.0f32, 10.0f32)?,
-        );
+        let (mu, logvar) = (stats.narrow(1, 0, z)?, stats.narrow(1, z, z)?.clamp(-10.0f32, 10.0f32)?);
         let eps = rng.normal_tensor((b, z), 0.0, 1.0, mu.device())?;
         let z_t = (&mu + (logvar.affine(0.5, 0.0)?.exp()? * eps)?)?;
-        let predicted = self
-            .forward_dynamics
-            .forward(&Tensor::cat(&[&x_t, &z_t], 1)?)?;
+        let predicted = self.forward_dynamics.forward(&Tensor::cat(&[&x_t, &z_t], 1)?)?;
         let target = teacher.forward(later)?.detach();
         let (dynamo, cosine, covariance) = dynamo_loss(&predicted, &target, config.lambda)?;
         let kl = kl_standard_normal(&mu, &logvar)?;
         let total = (dynamo + (&kl * config.beta)?)?;
-        Ok(JifLoss {
-            total,
-            cosine,
-            covariance,
-            kl,
-            latents: x_t,
-        })
+        Ok(JifLoss { total, cosine, covariance, kl, latents: x_t })
     }
 }
 
@@ -187,25 +157,15 @@ impl Jif {
         let student = JifModel::new(&config, student_params.var_builder())?;
         let teacher_params = Params::new(seed, device);
         let teacher = ViTacT::new(&config.encoder, teacher_params.var_builder().pp("encoder"))?;
-        let student_encoder = student_params
-            .tensors()?
-            .into_iter()
-            .filter(|(k, _)| k.starts_with("encoder."))
-            .collect();
+        let student_encoder =
+            student_params.tensors()?.into_iter().filter(|(k, _)| k.starts_with("encoder.")).collect();
         teacher_params.load_tensors(&student_encoder)?;
-        Ok(Self {
-            config,
-            student_params,
-            teacher_params,
-            student,
-            teacher,
-        })
+        Ok(Self { config, student_params, teacher_params, student, teacher })
     }
 
     /// Moves the teacher towards the student's encoder at the scheduled rate. The teacher's
     /// variables are the student's `encoder.*`, so the EMA pairs them by name.
     pub fn update_teacher(&self, step: u64, total: u64) -> Result<()> {
-        self.teacher_params
-            .ema_update(&self.student_params, self.config.ema_rate(step, total))
+        self.teacher_params.ema_update(&self.student_params, self.config.ema_rate(step, total))
     }
 }

@@ -28,10 +28,7 @@ impl Module for LayerNorm {
         let mean = xs.mean_keepdim(D::Minus1)?;
         let centred = xs.broadcast_sub(&mean)?;
         let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
-        centred
-            .broadcast_div(&(var + self.eps)?.sqrt()?)?
-            .broadcast_mul(&self.weight)?
-            .broadcast_add(&self.bias)
+        centred.broadcast_div(&(var + self.eps)?.sqrt()?)?.broadcast_mul(&self.weight)?.broadcast_add(&self.bias)
     }
 }
 
@@ -76,7 +73,7 @@ pub struct Attention {
 
 impl Attention {
     pub fn new(dim: usize, heads: usize, vb: VarBuilder) -> Result<Self> {
-        if heads == 0 || dim % heads != 0 {
+        if heads == 0 || !dim.is_multiple_of(heads) {
             candle_core::bail!("attention width {dim} is not divisible into {heads} heads")
         }
         Ok(Self {
@@ -93,11 +90,7 @@ impl Attention {
         let (b, nq, dim) = queries.dims3()?;
         let nk = keys.dim(1)?;
         let hd = dim / self.heads;
-        let split = |x: Tensor, n: usize| {
-            x.reshape((b, n, self.heads, hd))?
-                .transpose(1, 2)?
-                .contiguous()
-        };
+        let split = |x: Tensor, n: usize| x.reshape((b, n, self.heads, hd))?.transpose(1, 2)?.contiguous();
         let q = split(self.q.forward(queries)?, nq)?;
         let k = split(self.k.forward(keys)?, nk)?;
         let v = split(self.v.forward(keys)?, nk)?;
@@ -138,20 +131,14 @@ impl DecoderLayer {
         let q = self.norm_self.forward(queries)?;
         let x = (queries + self.self_attn.forward(&q, &q)?)?;
         let context = self.norm_context.forward(context)?;
-        let x = (&x
-            + self
-                .cross_attn
-                .forward(&self.norm_cross.forward(&x)?, &context)?)?;
+        let x = (&x + self.cross_attn.forward(&self.norm_cross.forward(&x)?, &context)?)?;
         &x + self.mlp.forward(&self.norm_mlp.forward(&x)?)?
     }
 }
 
 /// Number of GroupNorm groups for `channels`: 8 where it divides, as in Diffusion Policy.
 pub fn groups_for(channels: usize) -> usize {
-    [8, 4, 2, 1]
-        .into_iter()
-        .find(|g| channels % g == 0)
-        .unwrap_or(1)
+    [8, 4, 2, 1].into_iter().find(|g| channels.is_multiple_of(*g)).unwrap_or(1)
 }
 
 /// A ResNet basic block: conv3x3(stride) - GN - ReLU - conv3x3 - GN, plus a projected skip.
@@ -167,27 +154,14 @@ pub struct ResidualBlock2d {
 impl ResidualBlock2d {
     pub fn new(input: usize, output: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
         let conv = |i, o, s, vb| {
-            candle_nn::conv2d_no_bias(
-                i,
-                o,
-                3,
-                Conv2dConfig {
-                    padding: 1,
-                    stride: s,
-                    ..Default::default()
-                },
-                vb,
-            )
+            candle_nn::conv2d_no_bias(i, o, 3, Conv2dConfig { padding: 1, stride: s, ..Default::default() }, vb)
         };
         let skip = if stride != 1 || input != output {
             Some(candle_nn::conv2d_no_bias(
                 input,
                 output,
                 1,
-                Conv2dConfig {
-                    stride,
-                    ..Default::default()
-                },
+                Conv2dConfig { stride, ..Default::default() },
                 vb.pp("skip"),
             )?)
         } else {
@@ -215,21 +189,49 @@ impl Module for ResidualBlock2d {
     }
 }
 
+/// A 1D convolution computed as a 2D convolution over a height-1 image. candle 0.11's own conv1d
+/// returns a wrong kernel gradient for batches larger than one (its conv2d is right), which would
+/// silently corrupt every model that uses it. Same parameters and initialisation as
+/// `candle_nn::conv1d`: `weight` [out, in, kernel] (Kaiming normal) and `bias` [out].
+#[derive(Debug, Clone)]
+pub struct Conv1d {
+    weight: Tensor,
+    bias: Tensor,
+    padding: usize,
+    stride: usize,
+}
+
+impl Conv1d {
+    pub fn new(input: usize, output: usize, kernel: usize, config: Conv1dConfig, vb: VarBuilder) -> Result<Self> {
+        let weight = vb.get_with_hints((output, input, kernel), "weight", candle_nn::init::DEFAULT_KAIMING_NORMAL)?;
+        let bound = 1.0 / ((input * kernel) as f64).sqrt();
+        let bias = vb.get_with_hints(output, "bias", candle_nn::Init::Uniform { lo: -bound, up: bound })?;
+        Ok(Self {
+            weight: weight.unsqueeze(2)?,
+            bias: bias.reshape((1, output, 1))?,
+            padding: config.padding,
+            stride: config.stride,
+        })
+    }
+}
+
+impl Module for Conv1d {
+    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
+        let padded = xs.pad_with_zeros(D::Minus1, self.padding, self.padding)?;
+        // Keep only the positions the strided kernel reaches: candle's conv2d backward sizes the
+        // input gradient from the height alone, which for a height-1 image is exact only then.
+        let kernel = self.weight.dim(D::Minus1)?;
+        let Some(span) = padded.dim(D::Minus1)?.checked_sub(kernel) else {
+            candle_core::bail!("conv1d input of length {} is shorter than its kernel", xs.dim(D::Minus1)?)
+        };
+        let used = span / self.stride * self.stride + kernel;
+        let padded = padded.narrow(D::Minus1, 0, used)?;
+        let out = padded.unsqueeze(2)?.conv2d(&self.weight, 0, self.stride, 1, 1)?.squeeze(2)?;
+        out.broadcast_add(&self.bias)
+    }
+}
+
 /// A 1D convolution with "same" padding for odd kernels.
-pub fn conv1d_same(
-    input: usize,
-    output: usize,
-    kernel: usize,
-    vb: VarBuilder,
-) -> Result<candle_nn::Conv1d> {
-    candle_nn::conv1d(
-        input,
-        output,
-        kernel,
-        Conv1dConfig {
-            padding: kernel / 2,
-            ..Default::default()
-        },
-        vb,
-    )
+pub fn conv1d_same(input: usize, output: usize, kernel: usize, vb: VarBuilder) -> Result<Conv1d> {
+    Conv1d::new(input, output, kernel, Conv1dConfig { padding: kernel / 2, ..Default::default() }, vb)
 }

@@ -23,6 +23,7 @@ pub mod layers;
 pub mod losses;
 pub mod optim;
 pub mod params;
+pub mod policy;
 pub mod rng;
 pub mod tcl;
 pub mod unet;

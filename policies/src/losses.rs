@@ -16,21 +16,14 @@ pub fn covariance_regulariser(xs: &Tensor) -> Result<Tensor> {
     let (n, d) = xs.dims2()?;
     let centred = xs.broadcast_sub(&xs.mean_keepdim(0)?)?;
     let cov = (centred.t()?.matmul(&centred)? / (n.saturating_sub(1).max(1)) as f64)?;
-    let off_diagonal = (cov.sqr()?.sum_all()?
-        - cov
-            .sqr()?
-            .mul(&Tensor::eye(d, cov.dtype(), cov.device())?)?
-            .sum_all()?)?;
+    let off_diagonal =
+        (cov.sqr()?.sum_all()? - cov.sqr()?.mul(&Tensor::eye(d, cov.dtype(), cov.device())?)?.sum_all()?)?;
     off_diagonal / d as f64
 }
 
 /// The DynaMo loss: (1 - cosine(pred, sg[target])) + lambda * covariance regulariser of `pred`.
 /// `target` is detached here, so no gradient reaches the teacher.
-pub fn dynamo_loss(
-    pred: &Tensor,
-    target: &Tensor,
-    lambda: f64,
-) -> Result<(Tensor, Tensor, Tensor)> {
+pub fn dynamo_loss(pred: &Tensor, target: &Tensor, lambda: f64) -> Result<(Tensor, Tensor, Tensor)> {
     let cos = cosine_term(pred, &target.detach())?;
     let cov = covariance_regulariser(pred)?;
     let total = (&cos + (&cov * lambda)?)?;
@@ -88,11 +81,7 @@ mod tests {
         assert!((scalar(cosine_term(&pred, &target).expect("cos")) - 0.5).abs() < 1e-6);
         // Centred pred [[0,-0.5],[0,0.5]]: covariance off-diagonal 0, so the total is the cosine term.
         let (total, cos, cov) = dynamo_loss(&pred, &target, 0.04).expect("dynamo");
-        assert!(
-            (scalar(total) - 0.5).abs() < 1e-6
-                && (scalar(cos) - 0.5).abs() < 1e-6
-                && scalar(cov).abs() < 1e-6
-        );
+        assert!((scalar(total) - 0.5).abs() < 1e-6 && (scalar(cos) - 0.5).abs() < 1e-6 && scalar(cov).abs() < 1e-6);
     }
 
     #[test]
@@ -111,8 +100,6 @@ mod tests {
         // logits [-1, -2, -5]; loss = 1 + ln(e^-1 + e^-2 + e^-5) = 0.326562.
         let anchor = t(&[0.0, 0.0], &[1, 2]);
         let candidates = t(&[1.0, 0.0, 0.0, 2.0, 3.0, 4.0], &[1, 3, 2]);
-        assert!(
-            (scalar(info_nce_neg_l2(&anchor, &candidates).expect("nce")) - 0.326_562).abs() < 1e-5
-        );
+        assert!((scalar(info_nce_neg_l2(&anchor, &candidates).expect("nce")) - 0.326_562).abs() < 1e-5);
     }
 }

@@ -48,11 +48,7 @@ impl Params {
 
     /// The variables, sorted by name.
     pub fn vars(&self) -> Result<Vec<(String, Var)>> {
-        Ok(self
-            .lock()?
-            .iter()
-            .map(|(k, v)| (k.clone(), v.clone()))
-            .collect())
+        Ok(self.lock()?.iter().map(|(k, v)| (k.clone(), v.clone())).collect())
     }
 
     /// The current values, by name.
@@ -74,14 +70,10 @@ impl Params {
     pub fn load_tensors(&self, tensors: &BTreeMap<String, Tensor>) -> Result<()> {
         let vars = self.lock()?;
         if let Some(extra) = tensors.keys().find(|k| !vars.contains_key(*k)) {
-            return Err(PolicyError::Config(format!(
-                "unexpected parameter `{extra}`"
-            )));
+            return Err(PolicyError::Config(format!("unexpected parameter `{extra}`")));
         }
         for (name, var) in vars.iter() {
-            let value = tensors
-                .get(name)
-                .ok_or_else(|| PolicyError::Config(format!("missing parameter `{name}`")))?;
+            let value = tensors.get(name).ok_or_else(|| PolicyError::Config(format!("missing parameter `{name}`")))?;
             if value.dims() != var.dims() {
                 return Err(PolicyError::Shape {
                     name: "parameter",
@@ -104,9 +96,7 @@ impl Params {
         let mine = self.lock()?;
         let theirs = other.lock()?;
         for (name, var) in mine.iter() {
-            let source = theirs
-                .get(name)
-                .ok_or_else(|| PolicyError::Config(format!("EMA source lacks `{name}`")))?;
+            let source = theirs.get(name).ok_or_else(|| PolicyError::Config(format!("EMA source lacks `{name}`")))?;
             let updated = ((var.as_tensor() * rate)? + (source.as_tensor() * (1.0 - rate))?)?;
             var.set(&updated)?;
         }
@@ -117,22 +107,14 @@ impl Params {
         let mut rng = self.rng.lock().map_err(poisoned)?;
         match init {
             Init::Const(value) => Tensor::full(value as f32, shape, &self.device),
-            Init::Randn { mean, stdev } => {
-                rng.normal_tensor(shape.clone(), mean, stdev, &self.device)
-            }
+            Init::Randn { mean, stdev } => rng.normal_tensor(shape.clone(), mean, stdev, &self.device),
             Init::Uniform { lo, up } => rng.uniform_tensor(shape.clone(), lo, up, &self.device),
-            Init::Kaiming {
-                dist,
-                fan,
-                non_linearity,
-            } => {
+            Init::Kaiming { dist, fan, non_linearity } => {
                 let fan: FanInOut = fan;
                 let fan = fan.for_shape(shape);
                 let std = non_linearity.gain() / (fan.max(1) as f64).sqrt();
                 match dist {
-                    NormalOrUniform::Normal => {
-                        rng.normal_tensor(shape.clone(), 0.0, std, &self.device)
-                    }
+                    NormalOrUniform::Normal => rng.normal_tensor(shape.clone(), 0.0, std, &self.device),
                     NormalOrUniform::Uniform => {
                         let bound = 3f64.sqrt() * std;
                         rng.uniform_tensor(shape.clone(), -bound, bound, &self.device)
@@ -144,14 +126,7 @@ impl Params {
 }
 
 impl SimpleBackend for Params {
-    fn get(
-        &self,
-        shape: Shape,
-        name: &str,
-        init: Init,
-        dtype: DType,
-        dev: &Device,
-    ) -> candle_core::Result<Tensor> {
+    fn get(&self, shape: Shape, name: &str, init: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
         let vars = self.vars.lock().map_err(poisoned)?;
         if let Some(var) = vars.get(name) {
             if var.shape() != &shape {
@@ -160,41 +135,22 @@ impl SimpleBackend for Params {
             return Ok(var.as_tensor().clone());
         }
         drop(vars);
-        let value = self
-            .init_tensor(&shape, init)?
-            .to_dtype(dtype)?
-            .to_device(dev)?;
+        let value = self.init_tensor(&shape, init)?.to_dtype(dtype)?.to_device(dev)?;
         let var = Var::from_tensor(&value)?;
         let tensor = var.as_tensor().clone();
-        self.vars
-            .lock()
-            .map_err(poisoned)?
-            .insert(name.to_owned(), var);
+        self.vars.lock().map_err(poisoned)?.insert(name.to_owned(), var);
         Ok(tensor)
     }
 
-    fn get_unchecked(
-        &self,
-        name: &str,
-        _dtype: DType,
-        _dev: &Device,
-    ) -> candle_core::Result<Tensor> {
+    fn get_unchecked(&self, name: &str, _dtype: DType, _dev: &Device) -> candle_core::Result<Tensor> {
         let vars = self.vars.lock().map_err(poisoned)?;
         vars.get(name)
             .map(|v| v.as_tensor().clone())
-            .ok_or_else(|| {
-                candle_core::Error::CannotFindTensor {
-                    path: name.to_owned(),
-                }
-                .bt()
-            })
+            .ok_or_else(|| candle_core::Error::CannotFindTensor { path: name.to_owned() }.bt())
     }
 
     fn contains_tensor(&self, name: &str) -> bool {
-        self.vars
-            .lock()
-            .map(|v| v.contains_key(name))
-            .unwrap_or(false)
+        self.vars.lock().map(|v| v.contains_key(name)).unwrap_or(false)
     }
 }
 
@@ -222,14 +178,10 @@ mod tests {
         let student = Params::new(1, &Device::Cpu);
         let vb_t = teacher.var_builder();
         let vb_s = student.var_builder();
-        vb_t.get_with_hints(2, "w", Init::Const(1.0))
-            .expect("teacher var");
-        vb_s.get_with_hints(2, "w", Init::Const(3.0))
-            .expect("student var");
+        vb_t.get_with_hints(2, "w", Init::Const(1.0)).expect("teacher var");
+        vb_s.get_with_hints(2, "w", Init::Const(3.0)).expect("student var");
         teacher.ema_update(&student, 0.9).expect("ema");
-        let w = teacher.tensors().expect("tensors")["w"]
-            .to_vec1::<f32>()
-            .expect("vec");
+        let w = teacher.tensors().expect("tensors")["w"].to_vec1::<f32>().expect("vec");
         // 0.9 * 1 + 0.1 * 3 = 1.2
         assert!(w.iter().all(|x| (x - 1.2).abs() < 1e-6), "{w:?}");
     }
@@ -237,31 +189,16 @@ mod tests {
     #[test]
     fn load_refuses_missing_extra_and_reshaped_tensors() {
         let params = Params::new(0, &Device::Cpu);
-        params
-            .var_builder()
-            .get_with_hints((2, 2), "w", Init::Const(0.0))
-            .expect("var");
+        params.var_builder().get_with_hints((2, 2), "w", Init::Const(0.0)).expect("var");
         let mut good = BTreeMap::new();
-        good.insert(
-            "w".to_owned(),
-            Tensor::ones((2, 2), DType::F32, &Device::Cpu).expect("ones"),
-        );
+        good.insert("w".to_owned(), Tensor::ones((2, 2), DType::F32, &Device::Cpu).expect("ones"));
         params.load_tensors(&good).expect("load");
         let mut extra = good.clone();
-        extra.insert(
-            "v".to_owned(),
-            Tensor::ones(1, DType::F32, &Device::Cpu).expect("ones"),
-        );
+        extra.insert("v".to_owned(), Tensor::ones(1, DType::F32, &Device::Cpu).expect("ones"));
         assert!(params.load_tensors(&extra).is_err());
         let mut reshaped = BTreeMap::new();
-        reshaped.insert(
-            "w".to_owned(),
-            Tensor::ones(4, DType::F32, &Device::Cpu).expect("ones"),
-        );
-        assert!(matches!(
-            params.load_tensors(&reshaped),
-            Err(PolicyError::Shape { .. })
-        ));
+        reshaped.insert("w".to_owned(), Tensor::ones(4, DType::F32, &Device::Cpu).expect("ones"));
+        assert!(matches!(params.load_tensors(&reshaped), Err(PolicyError::Shape { .. })));
         assert!(params.load_tensors(&BTreeMap::new()).is_err());
     }
 }

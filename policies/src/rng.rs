@@ -28,17 +28,13 @@ mod u128_string {
         s.serialize_str(&value.to_string())
     }
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u128, D::Error> {
-        String::deserialize(d)?
-            .parse()
-            .map_err(serde::de::Error::custom)
+        String::deserialize(d)?.parse().map_err(serde::de::Error::custom)
     }
 }
 
 impl Rng {
     pub fn new(seed: u64) -> Self {
-        Self {
-            inner: ChaCha8Rng::seed_from_u64(seed),
-        }
+        Self { inner: ChaCha8Rng::seed_from_u64(seed) }
     }
 
     /// An independent generator for a named purpose, derived from this one's seed, so that adding
@@ -50,11 +46,7 @@ impl Rng {
     }
 
     pub fn state(&self) -> RngState {
-        RngState {
-            seed: self.inner.get_seed(),
-            stream: self.inner.get_stream(),
-            word_pos: self.inner.get_word_pos(),
-        }
+        RngState { seed: self.inner.get_seed(), stream: self.inner.get_stream(), word_pos: self.inner.get_word_pos() }
     }
 
     pub fn from_state(state: RngState) -> Self {
@@ -90,9 +82,7 @@ impl Rng {
         device: &Device,
     ) -> candle_core::Result<Tensor> {
         let shape = shape.into();
-        let values: Vec<f32> = (0..shape.elem_count())
-            .map(|_| (mean + std * self.normal()) as f32)
-            .collect();
+        let values: Vec<f32> = (0..shape.elem_count()).map(|_| (mean + std * self.normal()) as f32).collect();
         Tensor::from_vec(values, shape, device)
     }
 
@@ -105,9 +95,7 @@ impl Rng {
         device: &Device,
     ) -> candle_core::Result<Tensor> {
         let shape = shape.into();
-        let values: Vec<f32> = (0..shape.elem_count())
-            .map(|_| self.uniform(lo, hi) as f32)
-            .collect();
+        let values: Vec<f32> = (0..shape.elem_count()).map(|_| self.uniform(lo, hi) as f32).collect();
         Tensor::from_vec(values, shape, device)
     }
 
@@ -145,10 +133,7 @@ mod tests {
         let xs: Vec<f64> = (0..n).map(|_| rng.normal()).collect();
         let mean = xs.iter().sum::<f64>() / n as f64;
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
-        assert!(
-            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
-            "mean {mean} var {var}"
-        );
+        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "mean {mean} var {var}");
         let mut f1 = rng.fork(1);
         let mut f2 = rng.fork(2);
         assert_ne!(f1.normal(), f2.normal());

@@ -29,20 +29,13 @@ pub struct TclModel {
 
 impl TclModel {
     pub fn new(config: &TclConfig, vb: candle_nn::VarBuilder) -> Result<Self> {
-        Ok(Self {
-            encoder: ViTacT::new(&config.encoder, vb.pp("encoder"))?,
-        })
+        Ok(Self { encoder: ViTacT::new(&config.encoder, vb.pp("encoder"))? })
     }
 
     /// InfoNCE over [closer, farther, other_demo] with `closer` the positive; all four frame sets
     /// are encoded in one batch.
     pub fn loss(&self, batch: &TclBatch) -> Result<Tensor> {
-        let groups = [
-            &batch.anchor,
-            &batch.closer,
-            &batch.farther,
-            &batch.other_demo,
-        ];
+        let groups = [&batch.anchor, &batch.closer, &batch.farther, &batch.other_demo];
         let b = batch.anchor.images.dim(0)?;
         let images = Tensor::cat(&groups.map(|g| &g.images), 0)?;
         let tactile = groups
@@ -53,14 +46,7 @@ impl TclModel {
             .transpose()?;
         let z = self.encoder.forward(&EncoderInput { images, tactile })?;
         let anchor = z.narrow(0, 0, b)?;
-        let candidates = Tensor::stack(
-            &[
-                z.narrow(0, b, b)?,
-                z.narrow(0, 2 * b, b)?,
-                z.narrow(0, 3 * b, b)?,
-            ],
-            1,
-        )?;
+        let candidates = Tensor::stack(&[z.narrow(0, b, b)?, z.narrow(0, 2 * b, b)?, z.narrow(0, 3 * b, b)?], 1)?;
         Ok(info_nce_neg_l2(&anchor, &candidates)?)
     }
 }

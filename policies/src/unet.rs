@@ -1,7 +1,7 @@
 //! The 1D conditional U-Net of Diffusion Policy (Chi et al.): residual Conv1d blocks over the
 //! action horizon, FiLM-conditioned on the diffusion step and the observation features.
 
-use crate::layers::{groups_for, mish};
+use crate::layers::{Conv1d, groups_for, mish};
 use crate::{PolicyError, Result};
 use candle_core::{D, Module, Tensor};
 use candle_nn::{Conv1dConfig, VarBuilder};
@@ -23,30 +23,18 @@ pub struct UnetConfig {
 impl UnetConfig {
     /// Sized for a 2-core CPU.
     pub fn small(action_dim: usize, cond_dim: usize) -> Self {
-        Self {
-            action_dim,
-            cond_dim,
-            down_dims: vec![64, 128, 256],
-            kernel_size: 5,
-            step_embed_dim: 64,
-        }
+        Self { action_dim, cond_dim, down_dims: vec![64, 128, 256], kernel_size: 5, step_embed_dim: 64 }
     }
 
     /// Diffusion Policy's default widths.
     pub fn paper(action_dim: usize, cond_dim: usize) -> Self {
-        Self {
-            action_dim,
-            cond_dim,
-            down_dims: vec![256, 512, 1024],
-            kernel_size: 5,
-            step_embed_dim: 128,
-        }
+        Self { action_dim, cond_dim, down_dims: vec![256, 512, 1024], kernel_size: 5, step_embed_dim: 128 }
     }
 
     /// The horizon must halve cleanly at every level.
     pub fn check_horizon(&self, horizon: usize) -> Result<()> {
         let factor = 1 << (self.down_dims.len().saturating_sub(1));
-        if horizon == 0 || horizon % factor != 0 {
+        if horizon == 0 || !horizon.is_multiple_of(factor) {
             return Err(PolicyError::Config(format!(
                 "the action horizon {horizon} must be a positive multiple of {factor}"
             )));
@@ -58,21 +46,18 @@ impl UnetConfig {
 /// Conv1d - GroupNorm - Mish.
 #[derive(Debug, Clone)]
 struct ConvBlock {
-    conv: candle_nn::Conv1d,
+    conv: Conv1d,
     norm: candle_nn::GroupNorm,
 }
 
 impl ConvBlock {
     fn new(input: usize, output: usize, kernel: usize, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
-            conv: candle_nn::conv1d(
+            conv: Conv1d::new(
                 input,
                 output,
                 kernel,
-                Conv1dConfig {
-                    padding: kernel / 2,
-                    ..Default::default()
-                },
+                Conv1dConfig { padding: kernel / 2, ..Default::default() },
                 vb.pp("conv"),
             )?,
             norm: candle_nn::group_norm(groups_for(output), output, 1e-5, vb.pp("norm"))?,
@@ -90,20 +75,14 @@ struct ResidualBlock {
     block1: ConvBlock,
     block2: ConvBlock,
     film: candle_nn::Linear,
-    skip: Option<candle_nn::Conv1d>,
+    skip: Option<Conv1d>,
     channels: usize,
 }
 
 impl ResidualBlock {
-    fn new(
-        input: usize,
-        output: usize,
-        cond: usize,
-        kernel: usize,
-        vb: VarBuilder,
-    ) -> Result<Self> {
+    fn new(input: usize, output: usize, cond: usize, kernel: usize, vb: VarBuilder) -> Result<Self> {
         let skip = (input != output)
-            .then(|| candle_nn::conv1d(input, output, 1, Conv1dConfig::default(), vb.pp("skip")))
+            .then(|| Conv1d::new(input, output, 1, Conv1dConfig::default(), vb.pp("skip")))
             .transpose()?;
         Ok(Self {
             block1: ConvBlock::new(input, output, kernel, vb.pp("block1"))?,
@@ -119,9 +98,7 @@ impl ResidualBlock {
         let film = self.film.forward(&mish(cond)?)?.unsqueeze(D::Minus1)?;
         let scale = film.narrow(1, 0, self.channels)?;
         let bias = film.narrow(1, self.channels, self.channels)?;
-        let h = self
-            .block2
-            .forward(&h.broadcast_mul(&scale)?.broadcast_add(&bias)?)?;
+        let h = self.block2.forward(&h.broadcast_mul(&scale)?.broadcast_add(&bias)?)?;
         let skip = match &self.skip {
             Some(conv) => conv.forward(xs)?,
             None => xs.clone(),
@@ -136,7 +113,7 @@ struct Level {
     res2: ResidualBlock,
     /// Down: a stride-2 convolution. Up: nearest-neighbour upsampling then a convolution (candle
     /// has no CPU backward for conv_transpose1d).
-    resample: Option<candle_nn::Conv1d>,
+    resample: Option<Conv1d>,
 }
 
 #[derive(Debug, Clone)]
@@ -148,15 +125,11 @@ pub struct ConditionalUnet1d {
     mid: [ResidualBlock; 2],
     up: Vec<Level>,
     final_block: ConvBlock,
-    final_conv: candle_nn::Conv1d,
+    final_conv: Conv1d,
 }
 
 /// Sinusoidal embedding of diffusion timesteps, [B] -> [B, dim].
-pub fn timestep_embedding(
-    timesteps: &[usize],
-    dim: usize,
-    device: &candle_core::Device,
-) -> Result<Tensor> {
+pub fn timestep_embedding(timesteps: &[usize], dim: usize, device: &candle_core::Device) -> Result<Tensor> {
     let half = dim / 2;
     let scale = (10_000f64).ln() / (half.max(2) - 1) as f64;
     let mut values = Vec::with_capacity(timesteps.len() * dim);
@@ -171,31 +144,17 @@ pub fn timestep_embedding(
 
 impl ConditionalUnet1d {
     pub fn new(config: &UnetConfig, vb: VarBuilder) -> Result<Self> {
-        if config.down_dims.is_empty() || config.kernel_size % 2 == 0 {
-            return Err(PolicyError::Config(
-                "the U-Net needs levels and an odd kernel".into(),
-            ));
+        if config.down_dims.is_empty() || config.kernel_size.is_multiple_of(2) {
+            return Err(PolicyError::Config("the U-Net needs levels and an odd kernel".into()));
         }
         let k = config.kernel_size;
         let s = config.step_embed_dim;
         let cond = s + config.cond_dim;
-        let dims: Vec<usize> = std::iter::once(config.action_dim)
-            .chain(config.down_dims.iter().copied())
-            .collect();
+        let dims: Vec<usize> = std::iter::once(config.action_dim).chain(config.down_dims.iter().copied()).collect();
         let pairs: Vec<(usize, usize)> = dims.windows(2).map(|w| (w[0], w[1])).collect();
         let levels = pairs.len();
         let resample_conv = |c: usize, stride: usize, vb: VarBuilder| {
-            candle_nn::conv1d(
-                c,
-                c,
-                3,
-                Conv1dConfig {
-                    padding: 1,
-                    stride,
-                    ..Default::default()
-                },
-                vb,
-            )
+            Conv1d::new(c, c, 3, Conv1dConfig { padding: 1, stride, ..Default::default() }, vb)
         };
         let mut down = Vec::new();
         for (i, &(input, output)) in pairs.iter().enumerate() {
@@ -203,9 +162,7 @@ impl ConditionalUnet1d {
             down.push(Level {
                 res1: ResidualBlock::new(input, output, cond, k, vb.pp("res1"))?,
                 res2: ResidualBlock::new(output, output, cond, k, vb.pp("res2"))?,
-                resample: (i + 1 < levels)
-                    .then(|| resample_conv(output, 2, vb.pp("downsample")))
-                    .transpose()?,
+                resample: (i + 1 < levels).then(|| resample_conv(output, 2, vb.pp("downsample"))).transpose()?,
             });
         }
         let last = dims[levels];
@@ -231,13 +188,7 @@ impl ConditionalUnet1d {
             mid,
             up,
             final_block: ConvBlock::new(first, first, k, vb.pp("final_block"))?,
-            final_conv: candle_nn::conv1d(
-                first,
-                config.action_dim,
-                1,
-                Conv1dConfig::default(),
-                vb.pp("final_conv"),
-            )?,
+            final_conv: Conv1d::new(first, config.action_dim, 1, Conv1dConfig::default(), vb.pp("final_conv"))?,
         })
     }
 
@@ -249,10 +200,7 @@ impl ConditionalUnet1d {
     /// row), conditioned on `cond` [B, cond_dim].
     pub fn forward(&self, sample: &Tensor, timesteps: &[usize], cond: &Tensor) -> Result<Tensor> {
         let (b, horizon, action_dim) = sample.dims3()?;
-        if action_dim != self.config.action_dim
-            || cond.dims() != [b, self.config.cond_dim]
-            || timesteps.len() != b
-        {
+        if action_dim != self.config.action_dim || cond.dims() != [b, self.config.cond_dim] || timesteps.len() != b {
             return Err(PolicyError::Shape {
                 name: "diffusion input",
                 got: sample.dims().to_vec(),
@@ -264,9 +212,7 @@ impl ConditionalUnet1d {
         }
         self.config.check_horizon(horizon)?;
         let step = timestep_embedding(timesteps, self.config.step_embed_dim, sample.device())?;
-        let step = self
-            .step_mlp2
-            .forward(&mish(&self.step_mlp1.forward(&step)?)?)?;
+        let step = self.step_mlp2.forward(&mish(&self.step_mlp1.forward(&step)?)?)?;
         let cond = Tensor::cat(&[step, cond.clone()], 1)?;
 
         let mut x = sample.transpose(1, 2)?.contiguous()?;
@@ -282,17 +228,12 @@ impl ConditionalUnet1d {
             x = block.forward(&x, &cond)?;
         }
         for level in &self.up {
-            let skip = skips
-                .pop()
-                .ok_or_else(|| PolicyError::Config("U-Net skip connections out of step".into()))?;
+            let skip = skips.pop().ok_or_else(|| PolicyError::Config("U-Net skip connections out of step".into()))?;
             x = Tensor::cat(&[x, skip], 1)?;
             x = level.res2.forward(&level.res1.forward(&x, &cond)?, &cond)?;
             if let Some(conv) = &level.resample {
                 let (b, c, l) = x.dims3()?;
-                let doubled = x
-                    .unsqueeze(D::Minus1)?
-                    .broadcast_as((b, c, l, 2))?
-                    .reshape((b, c, 2 * l))?;
+                let doubled = x.unsqueeze(D::Minus1)?.broadcast_as((b, c, l, 2))?.reshape((b, c, 2 * l))?;
                 x = conv.forward(&doubled)?;
             }
         }

@@ -50,6 +50,5 @@ mod success;
 pub use names::{Embodiment, NameError, Object, Task};
 pub use spec::{Action, ActionError, ActionSpec, CONTROL_HZ, CameraName, TactileLayout};
 pub use success::{
-    FailureReason, GraspCriterion, Outcome, PegCriterion, SuccessCriterion, SuccessTracker,
-    TaskMeasurement,
+    FailureReason, GraspCriterion, Outcome, PegCriterion, SuccessCriterion, SuccessTracker, TaskMeasurement,
 };

@@ -6,17 +6,9 @@ use std::fmt;
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum NameError {
     #[error("unknown {kind} `{given}` (expected one of: {expected})")]
-    Unknown {
-        kind: &'static str,
-        given: String,
-        expected: String,
-    },
+    Unknown { kind: &'static str, given: String, expected: String },
     #[error("object `{object}` is not part of task `{task}` (its objects: {expected})")]
-    ObjectNotInTask {
-        task: Task,
-        object: Object,
-        expected: String,
-    },
+    ObjectNotInTask { task: Task, object: Object, expected: String },
 }
 
 named_enum!(
@@ -66,32 +58,19 @@ impl Task {
         if self.objects().contains(&object) {
             Ok(())
         } else {
-            Err(NameError::ObjectNotInTask {
-                task: self,
-                object,
-                expected: join(self.objects()),
-            })
+            Err(NameError::ObjectNotInTask { task: self, object, expected: join(self.objects()) })
         }
     }
 }
 
 impl Object {
     /// The paper's five grasp objects, in the column order of its Table I.
-    pub const GRASPABLE: [Object; 5] = [
-        Object::Eggplant,
-        Object::Banana,
-        Object::Lego,
-        Object::Screwdriver,
-        Object::Hammer,
-    ];
+    pub const GRASPABLE: [Object; 5] =
+        [Object::Eggplant, Object::Banana, Object::Lego, Object::Screwdriver, Object::Hammer];
 }
 
 pub(crate) fn join<T: fmt::Display>(values: &[T]) -> String {
-    values
-        .iter()
-        .map(ToString::to_string)
-        .collect::<Vec<_>>()
-        .join(", ")
+    values.iter().map(ToString::to_string).collect::<Vec<_>>().join(", ")
 }
 
 #[cfg(test)]
@@ -111,9 +90,7 @@ mod tests {
 
     #[test]
     fn unknown_name_lists_the_alternatives() {
-        let err = "apple"
-            .parse::<Object>()
-            .expect_err("apple is not an object");
+        let err = "apple".parse::<Object>().expect_err("apple is not an object");
         assert_eq!(
             err.to_string(),
             "unknown object `apple` (expected one of: eggplant, banana, lego, screwdriver, hammer, peg)"
@@ -124,17 +101,8 @@ mod tests {
     fn objects_belong_to_their_task() {
         assert!(Task::Grasp.check_object(Object::Hammer).is_ok());
         assert!(Task::Peg.check_object(Object::Peg).is_ok());
-        let err = Task::Grasp
-            .check_object(Object::Peg)
-            .expect_err("the peg is not graspable here");
-        assert!(matches!(
-            err,
-            NameError::ObjectNotInTask {
-                task: Task::Grasp,
-                object: Object::Peg,
-                ..
-            }
-        ));
+        let err = Task::Grasp.check_object(Object::Peg).expect_err("the peg is not graspable here");
+        assert!(matches!(err, NameError::ObjectNotInTask { task: Task::Grasp, object: Object::Peg, .. }));
         assert!(Task::Peg.check_object(Object::Banana).is_err());
     }
 }

@@ -31,12 +31,7 @@ pub struct TactileLayout {
 
 impl Default for TactileLayout {
     fn default() -> Self {
-        Self {
-            rows: 4,
-            cols: 4,
-            pad_width: 0.024,
-            pad_height: 0.032,
-        }
+        Self { rows: 4, cols: 4, pad_width: 0.024, pad_height: 0.032 }
     }
 }
 
@@ -59,10 +54,7 @@ pub struct ActionSpec {
 
 impl Default for ActionSpec {
     fn default() -> Self {
-        Self {
-            max_translation: 0.025,
-            max_rotation: 0.25,
-        }
+        Self { max_translation: 0.025, max_rotation: 0.25 }
     }
 }
 
@@ -106,11 +98,7 @@ pub enum ActionError {
     #[error("an action has {expected} components (dx, dy, dz, dyaw, gripper), got {got}")]
     WrongLength { expected: usize, got: usize },
     #[error("action component {index} ({component}) is not finite: {value}")]
-    NotFinite {
-        index: usize,
-        component: &'static str,
-        value: f64,
-    },
+    NotFinite { index: usize, component: &'static str, value: f64 },
 }
 
 impl Action {
@@ -120,34 +108,16 @@ impl Action {
     /// Builds an action from a flat slice, rejecting a wrong length and NaN or infinite values.
     pub fn from_slice(values: &[f64]) -> Result<Self, ActionError> {
         let [dx, dy, dz, dyaw, gripper]: [f64; ActionSpec::DIM] =
-            values.try_into().map_err(|_| ActionError::WrongLength {
-                expected: ActionSpec::DIM,
-                got: values.len(),
-            })?;
-        let action = Action {
-            dx,
-            dy,
-            dz,
-            dyaw,
-            gripper,
-        };
+            values.try_into().map_err(|_| ActionError::WrongLength { expected: ActionSpec::DIM, got: values.len() })?;
+        let action = Action { dx, dy, dz, dyaw, gripper };
         action.check_finite()?;
         Ok(action)
     }
 
     /// Rejects NaN and infinite components.
     pub fn check_finite(&self) -> Result<(), ActionError> {
-        match self
-            .to_array()
-            .iter()
-            .enumerate()
-            .find(|(_, v)| !v.is_finite())
-        {
-            Some((index, &value)) => Err(ActionError::NotFinite {
-                index,
-                component: Self::COMPONENTS[index],
-                value,
-            }),
+        match self.to_array().iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            Some((index, &value)) => Err(ActionError::NotFinite { index, component: Self::COMPONENTS[index], value }),
             None => Ok(()),
         }
     }
@@ -166,35 +136,16 @@ mod tests {
     fn action_from_slice_checks_length_and_finiteness() {
         let ok = Action::from_slice(&[0.01, 0.0, -0.02, 0.1, 1.0]).expect("valid action");
         assert_eq!(ok.to_array(), [0.01, 0.0, -0.02, 0.1, 1.0]);
-        assert_eq!(
-            Action::from_slice(&[0.0; 4]),
-            Err(ActionError::WrongLength {
-                expected: 5,
-                got: 4
-            })
-        );
+        assert_eq!(Action::from_slice(&[0.0; 4]), Err(ActionError::WrongLength { expected: 5, got: 4 }));
         let err = Action::from_slice(&[0.0, 0.0, f64::NAN, 0.0, 0.0]).expect_err("NaN");
-        assert!(matches!(
-            err,
-            ActionError::NotFinite {
-                index: 2,
-                component: "dz",
-                ..
-            }
-        ));
+        assert!(matches!(err, ActionError::NotFinite { index: 2, component: "dz", .. }));
         assert!(Action::from_slice(&[0.0, 0.0, 0.0, f64::INFINITY, 0.0]).is_err());
     }
 
     #[test]
     fn clamp_bounds_each_component() {
         let spec = ActionSpec::default();
-        let wild = Action {
-            dx: 1.0,
-            dy: -1.0,
-            dz: 0.001,
-            dyaw: -3.0,
-            gripper: 1.7,
-        };
+        let wild = Action { dx: 1.0, dy: -1.0, dz: 0.001, dyaw: -3.0, gripper: 1.7 };
         let clamped = spec.clamp(wild);
         assert_eq!(clamped.to_array(), [0.025, -0.025, 0.001, -0.25, 1.0]);
     }

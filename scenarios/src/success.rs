@@ -15,10 +15,7 @@ pub struct GraspCriterion {
 
 impl Default for GraspCriterion {
     fn default() -> Self {
-        Self {
-            lift_height: 0.10,
-            hold_duration: 1.0,
-        }
+        Self { lift_height: 0.10, hold_duration: 1.0 }
     }
 }
 
@@ -34,10 +31,7 @@ pub struct PegCriterion {
 
 impl Default for PegCriterion {
     fn default() -> Self {
-        Self {
-            insertion_depth: 0.02,
-            hold_duration: 0.2,
-        }
+        Self { insertion_depth: 0.02, hold_duration: 0.2 }
     }
 }
 
@@ -45,28 +39,16 @@ impl Default for PegCriterion {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "task")]
 pub enum SuccessCriterion {
-    Grasp {
-        criterion: GraspCriterion,
-        max_steps: usize,
-    },
-    Peg {
-        criterion: PegCriterion,
-        max_steps: usize,
-    },
+    Grasp { criterion: GraspCriterion, max_steps: usize },
+    Peg { criterion: PegCriterion, max_steps: usize },
 }
 
 impl SuccessCriterion {
     /// The default criterion of a task: 12 s for a grasp, 25 s for a peg insertion.
     pub fn for_task(task: Task) -> Self {
         match task {
-            Task::Grasp => Self::Grasp {
-                criterion: GraspCriterion::default(),
-                max_steps: 120,
-            },
-            Task::Peg => Self::Peg {
-                criterion: PegCriterion::default(),
-                max_steps: 250,
-            },
+            Task::Grasp => Self::Grasp { criterion: GraspCriterion::default(), max_steps: 120 },
+            Task::Peg => Self::Peg { criterion: PegCriterion::default(), max_steps: 250 },
         }
     }
 
@@ -103,12 +85,7 @@ pub enum TaskMeasurement {
 impl TaskMeasurement {
     fn height_above_table(&self) -> f64 {
         match *self {
-            Self::Grasp {
-                height_above_table, ..
-            }
-            | Self::Peg {
-                height_above_table, ..
-            } => height_above_table,
+            Self::Grasp { height_above_table, .. } | Self::Peg { height_above_table, .. } => height_above_table,
         }
     }
 }
@@ -167,12 +144,7 @@ pub struct SuccessTracker {
 
 impl SuccessTracker {
     pub fn new(criterion: SuccessCriterion) -> Self {
-        Self {
-            criterion,
-            steps: 0,
-            held_for: 0.0,
-            outcome: Outcome::Running,
-        }
+        Self { criterion, steps: 0, held_for: 0.0, outcome: Outcome::Running }
     }
 
     /// Takes the measurement after one control step and returns the outcome so far. Once the
@@ -189,16 +161,8 @@ impl SuccessTracker {
             }
             (
                 SuccessCriterion::Peg { criterion, .. },
-                TaskMeasurement::Peg {
-                    depth,
-                    lateral_offset,
-                    hole_half_width,
-                    ..
-                },
-            ) => (
-                depth >= criterion.insertion_depth && lateral_offset <= hole_half_width,
-                criterion.hold_duration,
-            ),
+                TaskMeasurement::Peg { depth, lateral_offset, hole_half_width, .. },
+            ) => (depth >= criterion.insertion_depth && lateral_offset <= hole_half_width, criterion.hold_duration),
             // A measurement of the other task never satisfies the criterion.
             _ => (false, f64::INFINITY),
         };
@@ -240,10 +204,7 @@ mod tests {
     use super::*;
 
     fn grasp(lift: f64) -> TaskMeasurement {
-        TaskMeasurement::Grasp {
-            lift,
-            height_above_table: 0.03 + lift,
-        }
+        TaskMeasurement::Grasp { lift, height_above_table: 0.03 + lift }
     }
 
     #[test]
@@ -252,16 +213,8 @@ mod tests {
         for _ in 0..9 {
             assert_eq!(tracker.update(&grasp(0.12)), Outcome::Running);
         }
-        assert_eq!(
-            tracker.update(&grasp(0.12)),
-            Outcome::Success,
-            "10 steps at 10 Hz is 1 s"
-        );
-        assert_eq!(
-            tracker.update(&grasp(0.0)),
-            Outcome::Success,
-            "success is final"
-        );
+        assert_eq!(tracker.update(&grasp(0.12)), Outcome::Success, "10 steps at 10 Hz is 1 s");
+        assert_eq!(tracker.update(&grasp(0.0)), Outcome::Success, "success is final");
     }
 
     #[test]
@@ -280,28 +233,16 @@ mod tests {
 
     #[test]
     fn low_lift_times_out_and_falling_off_is_dropped() {
-        let criterion = SuccessCriterion::Grasp {
-            criterion: GraspCriterion::default(),
-            max_steps: 5,
-        };
+        let criterion = SuccessCriterion::Grasp { criterion: GraspCriterion::default(), max_steps: 5 };
         let mut tracker = SuccessTracker::new(criterion);
         for _ in 0..4 {
             assert_eq!(tracker.update(&grasp(0.05)), Outcome::Running);
         }
-        assert_eq!(
-            tracker.update(&grasp(0.05)),
-            Outcome::Failure(FailureReason::Timeout)
-        );
+        assert_eq!(tracker.update(&grasp(0.05)), Outcome::Failure(FailureReason::Timeout));
 
         let mut tracker = SuccessTracker::new(criterion);
-        let fell = TaskMeasurement::Grasp {
-            lift: -0.3,
-            height_above_table: -0.27,
-        };
-        assert_eq!(
-            tracker.update(&fell),
-            Outcome::Failure(FailureReason::Dropped)
-        );
+        let fell = TaskMeasurement::Grasp { lift: -0.3, height_above_table: -0.27 };
+        assert_eq!(tracker.update(&fell), Outcome::Failure(FailureReason::Dropped));
     }
 
     #[test]
@@ -313,35 +254,17 @@ mod tests {
             height_above_table: 0.03,
         };
         let mut tracker = SuccessTracker::new(SuccessCriterion::for_task(Task::Peg));
-        assert_eq!(
-            tracker.update(&peg(0.03, 0.03)),
-            Outcome::Running,
-            "beside the hole"
-        );
-        assert_eq!(
-            tracker.update(&peg(0.01, 0.0)),
-            Outcome::Running,
-            "not deep enough"
-        );
+        assert_eq!(tracker.update(&peg(0.03, 0.03)), Outcome::Running, "beside the hole");
+        assert_eq!(tracker.update(&peg(0.01, 0.0)), Outcome::Running, "not deep enough");
         assert_eq!(tracker.update(&peg(0.021, 0.002)), Outcome::Running);
-        assert_eq!(
-            tracker.update(&peg(0.021, 0.002)),
-            Outcome::Success,
-            "held 0.2 s"
-        );
+        assert_eq!(tracker.update(&peg(0.021, 0.002)), Outcome::Success, "held 0.2 s");
     }
 
     #[test]
     fn fail_marks_instability_once() {
         let mut tracker = SuccessTracker::new(SuccessCriterion::for_task(Task::Grasp));
-        assert_eq!(
-            tracker.fail(FailureReason::SimUnstable),
-            Outcome::Failure(FailureReason::SimUnstable)
-        );
-        assert_eq!(
-            tracker.update(&grasp(0.5)),
-            Outcome::Failure(FailureReason::SimUnstable)
-        );
+        assert_eq!(tracker.fail(FailureReason::SimUnstable), Outcome::Failure(FailureReason::SimUnstable));
+        assert_eq!(tracker.update(&grasp(0.5)), Outcome::Failure(FailureReason::SimUnstable));
         assert_eq!(FailureReason::SimUnstable.name(), "sim_unstable");
     }
 }

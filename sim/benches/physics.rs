@@ -40,27 +40,13 @@ fn bare_mj_step(model: &MjModel) -> f64 {
 }
 
 fn python_mj_step(scene_xml: &std::path::Path) -> Option<f64> {
-    let script = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../scripts/bench_mujoco_python.py"
-    );
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/bench_mujoco_python.py");
     let output = Command::new("python3")
-        .args([
-            script,
-            &scene_xml.to_string_lossy(),
-            &PHYSICS_STEPS.to_string(),
-            &REPEATS.to_string(),
-        ])
+        .args([script, &scene_xml.to_string_lossy(), &PHYSICS_STEPS.to_string(), &REPEATS.to_string()])
         .output()
         .ok()?;
     if !output.status.success() {
-        eprintln!(
-            "python peer skipped: {}",
-            String::from_utf8_lossy(&output.stderr)
-                .lines()
-                .last()
-                .unwrap_or("")
-        );
+        eprintln!("python peer skipped: {}", String::from_utf8_lossy(&output.stderr).lines().last().unwrap_or(""));
         return None;
     }
     let rates = String::from_utf8_lossy(&output.stdout)
@@ -71,31 +57,15 @@ fn python_mj_step(scene_xml: &std::path::Path) -> Option<f64> {
 }
 
 fn control_steps(render: bool) -> f64 {
-    let mut env = Env::new(SimConfig {
-        render,
-        ..SimConfig::default()
-    })
-    .expect("config");
+    let mut env = Env::new(SimConfig { render, ..SimConfig::default() }).expect("config");
     median(
         (0..REPEATS)
             .map(|seed| {
-                env.reset(
-                    Task::Grasp,
-                    Object::Eggplant,
-                    Embodiment::Robot,
-                    seed as u64,
-                )
-                .expect("reset");
+                env.reset(Task::Grasp, Object::Eggplant, Embodiment::Robot, seed as u64).expect("reset");
                 let start = Instant::now();
                 for i in 0..CONTROL_STEPS {
                     let sway = if (i / 10) % 2 == 0 { 0.01 } else { -0.01 };
-                    let (obs, _) = env
-                        .step(&Action {
-                            dx: sway,
-                            dy: -sway,
-                            ..Action::default()
-                        })
-                        .expect("step");
+                    let (obs, _) = env.step(&Action { dx: sway, dy: -sway, ..Action::default() }).expect("step");
                     black_box(obs);
                 }
                 CONTROL_STEPS as f64 / start.elapsed().as_secs_f64()
@@ -129,13 +99,7 @@ fn main() {
         None => println!("bare mj_step, Python: not measured (pip install mujoco==3.17.0)"),
     }
     let physics_only = control_steps(false);
-    println!(
-        "env control steps, no rendering: {physics_only:>10.1} steps/s ({:.3} ms/step)",
-        1e3 / physics_only
-    );
+    println!("env control steps, no rendering: {physics_only:>10.1} steps/s ({:.3} ms/step)", 1e3 / physics_only);
     let rendered = control_steps(true);
-    println!(
-        "env control steps, 3 x 64x64:    {rendered:>10.1} steps/s ({:.3} ms/step)",
-        1e3 / rendered
-    );
+    println!("env control steps, 3 x 64x64:    {rendered:>10.1} steps/s ({:.3} ms/step)", 1e3 / rendered);
 }

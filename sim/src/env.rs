@@ -7,8 +7,8 @@ use mujoco_rs::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use scenarios::{
-    Action, CONTROL_HZ, CameraName, Embodiment, FailureReason, Object, Outcome, SuccessCriterion,
-    SuccessTracker, TactileLayout, Task, TaskMeasurement,
+    Action, CONTROL_HZ, CameraName, Embodiment, FailureReason, Object, Outcome, SuccessCriterion, SuccessTracker,
+    TactileLayout, Task, TaskMeasurement,
 };
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -132,13 +132,11 @@ struct Lookup<'a> {
 
 impl Lookup<'_> {
     fn id(&self, kind: MjtObjBase, label: &'static str, name: &str) -> Result<usize, SimError> {
-        self.model
-            .name_to_id(kind, name)
-            .ok_or_else(|| SimError::MissingElement {
-                scene: self.scene.clone(),
-                kind: label,
-                name: name.to_owned(),
-            })
+        self.model.name_to_id(kind, name).ok_or_else(|| SimError::MissingElement {
+            scene: self.scene.clone(),
+            kind: label,
+            name: name.to_owned(),
+        })
     }
 
     fn qpos(&self, joint: &str) -> Result<usize, SimError> {
@@ -154,38 +152,25 @@ impl Lookup<'_> {
 
 impl SceneIds {
     fn look_up(model: &MjModel, key: SceneKey, layout: &TactileLayout) -> Result<Self, SimError> {
-        let l = Lookup {
-            model,
-            scene: key.to_string(),
-        };
+        let l = Lookup { model, scene: key.to_string() };
         let actuator = |name| l.id(MjtObjBase::mjOBJ_ACTUATOR, "actuator", name);
         let body = |name| l.id(MjtObjBase::mjOBJ_BODY, "body", name);
         let mut taxels = Vec::with_capacity(2 * layout.taxels_per_pad());
         for pad in PADS {
             for row in 0..layout.rows {
                 for col in 0..layout.cols {
-                    let id = l.id(
-                        MjtObjBase::mjOBJ_SENSOR,
-                        "sensor",
-                        &taxel_name(pad, row, col),
-                    )?;
+                    let id = l.id(MjtObjBase::mjOBJ_SENSOR, "sensor", &taxel_name(pad, row, col))?;
                     taxels.push(model.sensor_adr()[id] as usize);
                 }
             }
         }
         let fixture = if key.task == Task::Peg {
             let fixture_body = body("fixture")?;
-            let mocap = usize::try_from(model.body_mocapid()[fixture_body]).map_err(|_| {
-                SimError::Mjcf {
-                    scene: key.to_string(),
-                    message: "body `fixture` must be a mocap body".into(),
-                }
+            let mocap = usize::try_from(model.body_mocapid()[fixture_body]).map_err(|_| SimError::Mjcf {
+                scene: key.to_string(),
+                message: "body `fixture` must be a mocap body".into(),
             })?;
-            Some(Fixture {
-                mocap,
-                hole_half_width: l.numeric("hole_half_width")?,
-                top_z: l.numeric("fixture_top_z")?,
-            })
+            Some(Fixture { mocap, hole_half_width: l.numeric("hole_half_width")?, top_z: l.numeric("fixture_top_z")? })
         } else {
             None
         };
@@ -250,12 +235,7 @@ impl Env {
     /// An environment with a validated configuration. Scenes load on `reset`.
     pub fn new(config: SimConfig) -> Result<Self, SimError> {
         config.validate()?;
-        Ok(Self {
-            config,
-            models: HashMap::new(),
-            episode: None,
-            renderers: Vec::new(),
-        })
+        Ok(Self { config, models: HashMap::new(), episode: None, renderers: Vec::new() })
     }
 
     pub fn config(&self) -> &SimConfig {
@@ -270,12 +250,7 @@ impl Env {
 
     /// The MuJoCo model of the current scene.
     pub fn model(&self) -> Result<&MjModel, SimError> {
-        Ok(self
-            .episode
-            .as_ref()
-            .ok_or(SimError::NotReset)?
-            .data
-            .model())
+        Ok(self.episode.as_ref().ok_or(SimError::NotReset)?.data.model())
     }
 
     /// The MuJoCo data of the current episode, read-only.
@@ -337,15 +312,7 @@ impl Env {
 
         let q = ids.object_qpos;
         let [w, x, y, z] = yaw_quat(object_yaw);
-        data.qpos_mut()[q..q + 7].copy_from_slice(&[
-            object_xy[0],
-            object_xy[1],
-            ids.object_spawn_z,
-            w,
-            x,
-            y,
-            z,
-        ]);
+        data.qpos_mut()[q..q + 7].copy_from_slice(&[object_xy[0], object_xy[1], ids.object_spawn_z, w, x, y, z]);
         for (axis, &adr) in ids.base_qpos.iter().enumerate() {
             data.qpos_mut()[adr] = target[axis];
         }
@@ -364,16 +331,13 @@ impl Env {
         };
         episode.write_controls(0.0);
         episode.data.forward();
-        let settle_steps =
-            (self.config.settle_time / episode.data.model().opt().timestep).round() as usize;
+        let settle_steps = (self.config.settle_time / episode.data.model().opt().timestep).round() as usize;
         for _ in 0..settle_steps {
             episode.data.step();
             if is_unstable(&episode.data) {
                 return Err(SimError::Mjcf {
                     scene: key.to_string(),
-                    message: format!(
-                        "the scene is unstable while settling after the reset with seed {seed}"
-                    ),
+                    message: format!("the scene is unstable while settling after the reset with seed {seed}"),
                 });
             }
         }
@@ -392,10 +356,7 @@ impl Env {
         let action = self.config.action.clamp(*action);
         let episode = self.episode.as_mut().ok_or(SimError::NotReset)?;
         if let Outcome::Failure(_) | Outcome::Success = episode.tracker.outcome() {
-            return Err(SimError::EpisodeOver(format!(
-                "{:?}",
-                episode.tracker.outcome()
-            )));
+            return Err(SimError::EpisodeOver(format!("{:?}", episode.tracker.outcome())));
         }
         let deltas = [action.dx, action.dy, action.dz, action.dyaw];
         for (axis, delta) in deltas.into_iter().enumerate() {
@@ -433,18 +394,9 @@ impl Env {
         let episode = self.episode.as_mut().ok_or(SimError::NotReset)?;
         let q = episode.ids.object_qpos;
         let [w, x, y, z] = yaw_quat(yaw);
-        episode.data.qpos_mut()[q..q + 7].copy_from_slice(&[
-            position[0],
-            position[1],
-            position[2],
-            w,
-            x,
-            y,
-            z,
-        ]);
+        episode.data.qpos_mut()[q..q + 7].copy_from_slice(&[position[0], position[1], position[2], w, x, y, z]);
         let dof = episode.data.model().jnt_dofadr()
-            [episode.data.model().body_jntadr()[episode.ids.object_body] as usize]
-            as usize;
+            [episode.data.model().body_jntadr()[episode.ids.object_body] as usize] as usize;
         episode.data.qvel_mut()[dof..dof + 6].fill(0.0);
         episode.data.forward();
         Ok(())
@@ -472,11 +424,7 @@ impl Env {
             Vec::new()
         };
         let episode = self.episode.as_ref().ok_or(SimError::NotReset)?;
-        Ok(Observation {
-            images,
-            tactile: episode.tactile(&self.config.tactile),
-            proprio: episode.proprio(),
-        })
+        Ok(Observation { images, tactile: episode.tactile(&self.config.tactile), proprio: episode.proprio() })
     }
 
     /// Renders the three views at any size up to 512x512, for people or for other resolutions.
@@ -487,34 +435,21 @@ impl Env {
             )));
         }
         let episode = self.episode.as_mut().ok_or(SimError::NotReset)?;
-        let index = match self
-            .renderers
-            .iter()
-            .position(|r| r.size() == (width, height))
-        {
+        let index = match self.renderers.iter().position(|r| r.size() == (width, height)) {
             Some(index) => index,
             None => {
-                self.renderers
-                    .push(CameraRenderer::new(episode.data.model(), width, height)?);
+                self.renderers.push(CameraRenderer::new(episode.data.model(), width, height)?);
                 self.renderers.len() - 1
             }
         };
         let renderer = &mut self.renderers[index];
-        episode
-            .ids
-            .cameras
-            .iter()
-            .map(|&id| renderer.render(&mut episode.data, id))
-            .collect()
+        episode.ids.cameras.iter().map(|&id| renderer.render(&mut episode.data, id)).collect()
     }
 
     /// Renders one camera by name at the learning size.
     pub fn render_camera(&mut self, camera: &str) -> Result<RgbImage, SimError> {
         let camera: CameraName = camera.parse()?;
-        let index = CameraName::ALL
-            .iter()
-            .position(|c| *c == camera)
-            .unwrap_or_default();
+        let index = CameraName::ALL.iter().position(|c| *c == camera).unwrap_or_default();
         let mut views = self.render_views(self.config.image_width, self.config.image_height)?;
         Ok(views.swap_remove(index))
     }
@@ -523,11 +458,7 @@ impl Env {
 impl Episode {
     fn write_controls(&mut self, gripper: f64) {
         let ids = self.ids.clone();
-        let ranges: Vec<[f64; 2]> = ids
-            .grip_ctrl
-            .iter()
-            .map(|&a| self.data.model().actuator_ctrlrange()[a])
-            .collect();
+        let ranges: Vec<[f64; 2]> = ids.grip_ctrl.iter().map(|&a| self.data.model().actuator_ctrlrange()[a]).collect();
         let ctrl = self.data.ctrl_mut();
         for (axis, &actuator) in ids.base_ctrl.iter().enumerate() {
             ctrl[actuator] = self.target[axis];
@@ -553,30 +484,21 @@ impl Episode {
         let qpos = self.data.qpos();
         let [x, y, z, yaw] = self.ids.base_qpos.map(|adr| qpos[adr]);
         let [a, b] = self.ids.pad_bodies.map(|body| self.data.xpos()[body]);
-        let opening =
-            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-        Proprio {
-            position: [x, y, z],
-            yaw,
-            opening,
-        }
+        let opening = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+        Proprio { position: [x, y, z], yaw, opening }
     }
 
     fn measure(&self) -> TaskMeasurement {
         let com = self.data.xipos()[self.ids.object_body];
         match self.ids.fixture {
-            None => TaskMeasurement::Grasp {
-                lift: com[2] - self.rest_com_z,
-                height_above_table: com[2],
-            },
+            None => TaskMeasurement::Grasp { lift: com[2] - self.rest_com_z, height_above_table: com[2] },
             Some(fixture) => {
                 let hole = self.data.mocap_pos()[fixture.mocap];
                 // The spawn height of the peg's frame is its half height above the table.
                 let bottom = com[2] - self.ids.object_spawn_z;
                 TaskMeasurement::Peg {
                     depth: fixture.top_z - bottom,
-                    lateral_offset: ((com[0] - hole[0]).powi(2) + (com[1] - hole[1]).powi(2))
-                        .sqrt(),
+                    lateral_offset: ((com[0] - hole[0]).powi(2) + (com[1] - hole[1]).powi(2)).sqrt(),
                     hole_half_width: fixture.hole_half_width,
                     height_above_table: com[2],
                 }
@@ -593,13 +515,9 @@ fn substeps_of(model: &MjModel) -> usize {
 /// MJCF, so the bad state stays visible); a non-finite state is checked too.
 fn is_unstable(data: &MjData<Arc<MjModel>>) -> bool {
     let warnings = data.warning();
-    let flagged = [
-        MjtWarning::mjWARN_BADQPOS,
-        MjtWarning::mjWARN_BADQVEL,
-        MjtWarning::mjWARN_BADQACC,
-    ]
-    .iter()
-    .any(|&w| warnings[w as usize].number > 0);
+    let flagged = [MjtWarning::mjWARN_BADQPOS, MjtWarning::mjWARN_BADQVEL, MjtWarning::mjWARN_BADQACC]
+        .iter()
+        .any(|&w| warnings[w as usize].number > 0);
     flagged || !data.qpos().iter().chain(data.qvel()).all(|v| v.is_finite())
 }
 

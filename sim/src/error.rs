@@ -13,11 +13,7 @@ pub enum SimError {
     #[error("MuJoCo rejected the MJCF of scene {scene}: {message}")]
     Mjcf { scene: String, message: String },
     #[error("scene {scene} has no {kind} named `{name}`")]
-    MissingElement {
-        scene: String,
-        kind: &'static str,
-        name: String,
-    },
+    MissingElement { scene: String, kind: &'static str, name: String },
     #[error(transparent)]
     Name(#[from] NameError),
     #[error("invalid action: {0}")]

@@ -33,10 +33,7 @@ impl RgbImage {
 
     /// Writes the image as a PNG file, atomically (a temporary file, then a rename).
     pub fn save_png(&self, path: &Path) -> Result<(), SimError> {
-        let write_err = |source| SimError::Write {
-            path: path.to_owned(),
-            source,
-        };
+        let write_err = |source| SimError::Write { path: path.to_owned(), source };
         let partial = path.with_extension("png.partial");
         let mut file = std::fs::File::create(&partial).map_err(write_err)?;
         file.write_all(&self.to_png()).map_err(write_err)?;
@@ -58,11 +55,7 @@ impl RgbImage {
             }
             x0 += image.width;
         }
-        RgbImage {
-            width,
-            height,
-            pixels,
-        }
+        RgbImage { width, height, pixels }
     }
 
     /// Number of pixels that differ from `other` by more than `threshold` in any channel.
@@ -70,11 +63,7 @@ impl RgbImage {
         self.pixels
             .chunks_exact(3)
             .zip(other.pixels.chunks_exact(3))
-            .filter(|(a, b)| {
-                a.iter()
-                    .zip(b.iter())
-                    .any(|(x, y)| x.abs_diff(*y) > threshold)
-            })
+            .filter(|(a, b)| a.iter().zip(b.iter()).any(|(x, y)| x.abs_diff(*y) > threshold))
             .count()
     }
 }

@@ -29,16 +29,8 @@ impl CameraRenderer {
             .width(width as u32)
             .height(height as u32)
             .build(model)
-            .map_err(|e| {
-                SimError::Render(format!(
-                    "could not create a {width}x{height} EGL renderer: {e:?}"
-                ))
-            })?;
-        Ok(Self {
-            renderer,
-            width,
-            height,
-        })
+            .map_err(|e| SimError::Render(format!("could not create a {width}x{height} EGL renderer: {e:?}")))?;
+        Ok(Self { renderer, width, height })
     }
 
     pub(crate) fn size(&self) -> (usize, usize) {
@@ -46,24 +38,12 @@ impl CameraRenderer {
     }
 
     /// Renders the fixed camera `camera_id` of `data`'s current state.
-    pub(crate) fn render(
-        &mut self,
-        data: &mut MjData<Arc<MjModel>>,
-        camera_id: usize,
-    ) -> Result<RgbImage, SimError> {
+    pub(crate) fn render(&mut self, data: &mut MjData<Arc<MjModel>>, camera_id: usize) -> Result<RgbImage, SimError> {
         self.renderer.set_camera(MjvCamera::new_fixed(camera_id));
         self.renderer.sync_data(data).map_err(render_err)?;
         self.renderer.render().map_err(render_err)?;
-        let pixels = self
-            .renderer
-            .rgb_flat()
-            .ok_or_else(|| render_err("RGB rendering is disabled"))?
-            .to_vec();
-        Ok(RgbImage {
-            width: self.width,
-            height: self.height,
-            pixels,
-        })
+        let pixels = self.renderer.rgb_flat().ok_or_else(|| render_err("RGB rendering is disabled"))?.to_vec();
+        Ok(RgbImage { width: self.width, height: self.height, pixels })
     }
 }
 
@@ -71,13 +51,11 @@ impl CameraRenderer {
 pub(crate) fn camera_ids(model: &MjModel, scene: &str) -> Result<[usize; 3], SimError> {
     let mut ids = [0; 3];
     for (id, camera) in ids.iter_mut().zip(CameraName::ALL) {
-        *id = model
-            .name_to_id(MjtObjBase::mjOBJ_CAMERA, camera.name())
-            .ok_or_else(|| SimError::MissingElement {
-                scene: scene.to_owned(),
-                kind: "camera",
-                name: camera.name().to_owned(),
-            })?;
+        *id = model.name_to_id(MjtObjBase::mjOBJ_CAMERA, camera.name()).ok_or_else(|| SimError::MissingElement {
+            scene: scene.to_owned(),
+            kind: "camera",
+            name: camera.name().to_owned(),
+        })?;
     }
     Ok(ids)
 }

@@ -26,11 +26,7 @@ impl SceneKey {
     /// A key whose object belongs to its task.
     pub fn new(task: Task, object: Object, embodiment: Embodiment) -> Result<Self, SimError> {
         task.check_object(object)?;
-        Ok(Self {
-            task,
-            object,
-            embodiment,
-        })
+        Ok(Self { task, object, embodiment })
     }
 }
 
@@ -89,10 +85,7 @@ impl SimConfig {
             ));
         }
         if self.tactile.rows == 0 || self.tactile.cols == 0 {
-            return bad(format!(
-                "tactile grid {}x{} has no taxels",
-                self.tactile.rows, self.tactile.cols
-            ));
+            return bad(format!("tactile grid {}x{} has no taxels", self.tactile.rows, self.tactile.cols));
         }
         if !(self.tactile.pad_width > 0.0 && self.tactile.pad_height > 0.0) {
             return bad("tactile pad size must be positive".into());
@@ -101,10 +94,7 @@ impl SimConfig {
             return bad("action bounds must be positive".into());
         }
         if !(self.settle_time >= 0.0 && self.settle_time.is_finite()) {
-            return bad(format!(
-                "settle_time {} must be a finite, non-negative number of seconds",
-                self.settle_time
-            ));
+            return bad(format!("settle_time {} must be a finite, non-negative number of seconds", self.settle_time));
         }
         if let Some(dt) = self.timestep
             && !(dt > 0.0 && dt <= 0.1)
@@ -128,10 +118,7 @@ impl SceneFiles {
     pub fn write_to(&self, dir: &Path) -> Result<PathBuf, SimError> {
         for (name, bytes) in &self.files {
             let path = dir.join(name);
-            let write_err = |source| SimError::Write {
-                path: path.clone(),
-                source,
-            };
+            let write_err = |source| SimError::Write { path: path.clone(), source };
             if let Some(parent) = path.parent() {
                 std::fs::create_dir_all(parent).map_err(write_err)?;
             }
@@ -142,17 +129,12 @@ impl SceneFiles {
 
     /// Compiles the scene with MuJoCo.
     pub fn load(&self, timestep: Option<f64>) -> Result<MjModel, SimError> {
-        let mjcf_err = |message: String| SimError::Mjcf {
-            scene: self.key.to_string(),
-            message,
-        };
+        let mjcf_err = |message: String| SimError::Mjcf { scene: self.key.to_string(), message };
         let mut vfs = MjVfs::new();
         for (name, bytes) in &self.files {
-            vfs.add_from_buffer(name, bytes)
-                .map_err(|e| mjcf_err(format!("{name}: {e}")))?;
+            vfs.add_from_buffer(name, bytes).map_err(|e| mjcf_err(format!("{name}: {e}")))?;
         }
-        let mut model =
-            MjModel::from_xml_vfs("scene.xml", &vfs).map_err(|e| mjcf_err(model_error_text(e)))?;
+        let mut model = MjModel::from_xml_vfs("scene.xml", &vfs).map_err(|e| mjcf_err(model_error_text(e)))?;
         if let Some(dt) = timestep {
             model.opt_mut().timestep = dt;
         }
@@ -169,15 +151,9 @@ fn model_error_text(error: MjModelError) -> String {
 
 /// Gathers the MJCF of a scene: the fragments from `assets_dir` and the generated taxel grid.
 pub fn compose_scene(config: &SimConfig, key: SceneKey) -> Result<SceneFiles, SimError> {
-    let fragments = [
-        "common.xml".to_owned(),
-        format!("embodiments/{}.xml", key.embodiment),
-        format!("objects/{}.xml", key.object),
-    ];
-    let mut root = format!(
-        "<mujoco model=\"jif_{}_{}_{}\">\n",
-        key.task, key.object, key.embodiment
-    );
+    let fragments =
+        ["common.xml".to_owned(), format!("embodiments/{}.xml", key.embodiment), format!("objects/{}.xml", key.object)];
+    let mut root = format!("<mujoco model=\"jif_{}_{}_{}\">\n", key.task, key.object, key.embodiment);
     let mut files = Vec::with_capacity(fragments.len() + 4);
     for name in fragments {
         let path = config.assets_dir.join(&name);
@@ -188,18 +164,9 @@ pub fn compose_scene(config: &SimConfig, key: SceneKey) -> Result<SceneFiles, Si
     root.push_str("</mujoco>\n");
     files.push(("scene.xml".into(), root.into_bytes()));
     let tactile = config.tactile;
-    files.push((
-        "taxels_left.xml".into(),
-        taxel_sites(&tactile, "left").into_bytes(),
-    ));
-    files.push((
-        "taxels_right.xml".into(),
-        taxel_sites(&tactile, "right").into_bytes(),
-    ));
-    files.push((
-        "tactile_sensors.xml".into(),
-        taxel_sensors(&tactile).into_bytes(),
-    ));
+    files.push(("taxels_left.xml".into(), taxel_sites(&tactile, "left").into_bytes()));
+    files.push(("taxels_right.xml".into(), taxel_sites(&tactile, "right").into_bytes()));
+    files.push(("tactile_sensors.xml".into(), taxel_sensors(&tactile).into_bytes()));
     Ok(SceneFiles { key, files })
 }
 
