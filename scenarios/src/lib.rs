@@ -47,7 +47,7 @@ pub(crate) mod names;
 mod spec;
 mod success;
 
-pub use names::{Embodiment, NameError, Object, Task};
+pub use names::{DemoStyle, Embodiment, NameError, Object, Phase, Task};
 pub use spec::{Action, ActionError, ActionSpec, CONTROL_HZ, CameraName, TactileLayout};
 pub use success::{
     FailureReason, GraspCriterion, Outcome, PegCriterion, SuccessCriterion, SuccessTracker, TaskMeasurement,

@@ -44,6 +44,38 @@ named_enum!(
     }
 );
 
+named_enum!(
+    /// The phase of a demonstration frame: metadata for the latent-space pictures, never a
+    /// training input. Grasp: pre-grasp, grasp, post-grasp; peg-in-hole: reach, transport, insertion.
+    Phase, "phase", {
+        PreGrasp => "pre_grasp",
+        Grasp => "grasp",
+        PostGrasp => "post_grasp",
+        Reach => "reach",
+        Transport => "transport",
+        Insertion => "insertion",
+    }
+);
+
+named_enum!(
+    /// How a demonstration is made: by a person's hand (observations only, as the paper's human
+    /// demos) or by teleoperating the robot (observations and actions).
+    DemoStyle, "demo style", {
+        Human => "human",
+        Teleop => "teleop",
+    }
+);
+
+impl DemoStyle {
+    /// The embodiment that performs demos of this style.
+    pub fn embodiment(self) -> Embodiment {
+        match self {
+            DemoStyle::Human => Embodiment::Human,
+            DemoStyle::Teleop => Embodiment::Robot,
+        }
+    }
+}
+
 impl Task {
     /// The objects this task is played with; the first is its default.
     pub fn objects(self) -> &'static [Object] {

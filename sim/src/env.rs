@@ -411,6 +411,36 @@ impl Env {
         Ok((episode.data.xipos()[episode.ids.object_body], yaw))
     }
 
+    /// The object's body frame: its origin (metres) and yaw (radians) in the world frame.
+    pub fn object_frame(&self) -> Result<([f64; 3], f64), SimError> {
+        let episode = self.episode.as_ref().ok_or(SimError::NotReset)?;
+        let q = episode.ids.object_qpos;
+        let qpos = &episode.data.qpos()[q..q + 7];
+        Ok(([qpos[0], qpos[1], qpos[2]], quat_yaw([qpos[3], qpos[4], qpos[5], qpos[6]])))
+    }
+
+    /// The object's collision geometry in its body frame, for grasp planning.
+    pub fn object_geometry(&self) -> Result<crate::grasp::ObjectGeometry, SimError> {
+        let episode = self.episode.as_ref().ok_or(SimError::NotReset)?;
+        crate::grasp::ObjectGeometry::from_model(
+            episode.data.model(),
+            episode.ids.object_body,
+            &episode.key.to_string(),
+        )
+    }
+
+    /// The peg-in-hole fixture: the hole's centre on the table (metres), its half width and the
+    /// height of the fixture's top. None outside the peg task.
+    pub fn fixture(&self) -> Result<Option<([f64; 3], f64, f64)>, SimError> {
+        let episode = self.episode.as_ref().ok_or(SimError::NotReset)?;
+        Ok(episode.ids.fixture.map(|f| (episode.data.mocap_pos()[f.mocap], f.hole_half_width, f.top_z)))
+    }
+
+    /// The end-effector target `[x, y, z, yaw]` that the base servos track (metres, radians).
+    pub fn ee_target(&self) -> Result<[f64; 4], SimError> {
+        Ok(self.episode.as_ref().ok_or(SimError::NotReset)?.target)
+    }
+
     /// The current episode's scene and seed.
     pub fn episode(&self) -> Option<(SceneKey, u64)> {
         self.episode.as_ref().map(|e| (e.key, e.seed))

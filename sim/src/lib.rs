@@ -5,8 +5,10 @@
 //! Data lives apart from the code that steps it: [`SimConfig`] and [`SceneKey`] say what to build,
 //! [`Env`] owns the MuJoCo model, data and renderer, and [`Observation`] is plain data.
 
+pub mod demo;
 mod env;
 mod error;
+pub mod grasp;
 mod image;
 mod render;
 mod scene;

@@ -179,11 +179,16 @@ pub(crate) fn taxel_name(pad: &str, row: usize, col: usize) -> String {
 /// millimetre or two of the surface.
 const TAXEL_HALF_DEPTH: f64 = 0.003;
 
+/// How far the taxel grid reaches past the pad's edges, in metres. MuJoCo puts the contact points
+/// of a flat face-on-face contact at the corners of the overlap, which for an object wider than the
+/// pad are exactly the pad's edges: a grid flush with the edges would catch them only sometimes.
+const TAXEL_EDGE_MARGIN: f64 = 0.002;
+
 /// Taxel sites in the pad body's frame: the pad surface is its x-y plane, its outward normal +z.
 /// The left pad's y axis points up the finger and the right pad's down, so row 0 is placed at the
 /// fingertip end on both.
 fn taxel_sites(layout: &TactileLayout, pad: &str) -> String {
-    let (w, h) = (layout.pad_width, layout.pad_height);
+    let (w, h) = (layout.pad_width + 2.0 * TAXEL_EDGE_MARGIN, layout.pad_height + 2.0 * TAXEL_EDGE_MARGIN);
     let (cell_w, cell_h) = (w / layout.cols as f64, h / layout.rows as f64);
     let up = if pad == "left" { 1.0 } else { -1.0 };
     let mut xml = String::from("<mujoco>\n");

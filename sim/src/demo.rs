@@ -1,0 +1,385 @@
+//! Scripted, randomised demonstrators. Human style drives the hand along minimum-jerk paths with
+//! human-like variability (speed, approach angle, grasp point, hesitations) and keeps no actions;
+//! teleop style drives the robot gripper towards waypoints the way an operator does (jitter,
+//! overshoot and correction, pauses) and records the commanded deltas as actions. Both plan their
+//! grasps from the object's geometry ([`crate::grasp`]). Peg-in-hole insertion searches around the
+//! hole guided by touch when the peg lands on the fixture instead of in the hole.
+
+use crate::grasp::GraspPlan;
+use crate::{Env, Observation, SimError};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use scenarios::{Action, DemoStyle, Object, Outcome, Phase, Task};
+use std::f64::consts::{FRAC_PI_2, PI};
+
+/// One recorded step: the observation, the action taken from it (teleop only) and its phase.
+#[derive(Debug, Clone)]
+pub struct DemoFrame {
+    pub observation: Observation,
+    pub action: Option<Action>,
+    pub phase: Phase,
+}
+
+/// A finished demonstration.
+#[derive(Debug, Clone)]
+pub struct DemoEpisode {
+    pub task: Task,
+    pub object: Object,
+    pub style: DemoStyle,
+    pub seed: u64,
+    pub frames: Vec<DemoFrame>,
+    pub outcome: Outcome,
+}
+
+/// Widest opening between the pads, in metres, with a margin: 90 mm for the gripper, 85 mm for
+/// the hand.
+const MAX_OPENING: f64 = 0.085;
+/// Lowest TCP height, in metres: the fingertips reach 18 mm below the TCP.
+const MIN_GRASP_Z: f64 = 0.019;
+/// Height the object is lifted to, in metres.
+const LIFT_Z: f64 = 0.24;
+
+/// A Cartesian target of the end-effector: `[x, y, z, yaw]` and the gripper closure.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Pose {
+    xyz_yaw: [f64; 4],
+    gripper: f64,
+}
+
+/// Runs one demonstration episode with the environment's current config. The episode seed places
+/// the scene and drives every random choice of the demonstrator.
+pub fn record_demo(
+    env: &mut Env,
+    task: Task,
+    object: Object,
+    style: DemoStyle,
+    seed: u64,
+) -> Result<DemoEpisode, SimError> {
+    let observation = env.reset(task, object, style.embodiment(), seed)?;
+    // A stream apart from the scene's: the same seed places the scene identically in every style.
+    let rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_DE30);
+    let mut demo =
+        Demonstrator { env, style, rng, frames: Vec::new(), observation, outcome: Outcome::Running, gripper: 0.0 };
+    match task {
+        Task::Grasp => demo.grasp()?,
+        Task::Peg => demo.peg_in_hole()?,
+    }
+    // Hold still until the task's success predicate is settled or the episode ends.
+    let hold = demo.pose();
+    while demo.outcome == Outcome::Running {
+        demo.step_towards(hold, if task == Task::Grasp { Phase::PostGrasp } else { Phase::Insertion })?;
+    }
+    Ok(DemoEpisode { task, object, style, seed, frames: demo.frames, outcome: demo.outcome })
+}
+
+struct Demonstrator<'a> {
+    env: &'a mut Env,
+    style: DemoStyle,
+    rng: ChaCha8Rng,
+    frames: Vec<DemoFrame>,
+    observation: Observation,
+    outcome: Outcome,
+    gripper: f64,
+}
+
+/// `angle` wrapped into (-PI, PI].
+fn wrap(angle: f64) -> f64 {
+    let a = (angle + PI).rem_euclid(2.0 * PI) - PI;
+    if a <= -PI { a + 2.0 * PI } else { a }
+}
+
+/// Minimum-jerk progress at fraction `tau` of a movement.
+fn min_jerk(tau: f64) -> f64 {
+    let t = tau.clamp(0.0, 1.0);
+    t * t * t * (10.0 - 15.0 * t + 6.0 * t * t)
+}
+
+impl Demonstrator<'_> {
+    fn pose(&self) -> Pose {
+        let target = self.env.ee_target().unwrap_or([0.0; 4]);
+        Pose { xyz_yaw: target, gripper: self.gripper }
+    }
+
+    fn normal(&mut self, std: f64) -> f64 {
+        // Box-Muller: the demonstrator's noise, from its own stream.
+        let u1: f64 = 1.0 - self.rng.random::<f64>();
+        let u2: f64 = self.rng.random();
+        std * (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
+    }
+
+    /// Executes one action, records the frame it was taken from, and returns whether the episode
+    /// is over.
+    fn act(&mut self, action: Action, phase: Phase) -> Result<bool, SimError> {
+        if self.outcome != Outcome::Running {
+            return Ok(true);
+        }
+        let action = self.env.config().action.clamp(action);
+        self.gripper = action.gripper;
+        let (next, info) = self.env.step(&action)?;
+        let recorded = (self.style == DemoStyle::Teleop).then_some(action);
+        let observation = std::mem::replace(&mut self.observation, next);
+        self.frames.push(DemoFrame { observation, action: recorded, phase });
+        self.outcome = info.outcome;
+        Ok(self.outcome != Outcome::Running)
+    }
+
+    /// One step of the controller towards `goal`: the delta that closes the gap, bounded.
+    fn step_towards(&mut self, goal: Pose, phase: Phase) -> Result<bool, SimError> {
+        let now = self.pose().xyz_yaw;
+        let [dx, dy, dz] = [0, 1, 2].map(|i| goal.xyz_yaw[i] - now[i]);
+        let dyaw = wrap(goal.xyz_yaw[3] - now[3]);
+        self.act(Action { dx, dy, dz, dyaw, gripper: goal.gripper }, phase)
+    }
+
+    /// Moves to `goal` in the demonstrator's style. Returns whether the episode ended on the way.
+    fn move_to(&mut self, goal: Pose, phase: Phase) -> Result<bool, SimError> {
+        match self.style {
+            DemoStyle::Human => self.human_move(goal, phase),
+            DemoStyle::Teleop => self.teleop_move(goal, phase),
+        }
+    }
+
+    /// A minimum-jerk movement over a duration drawn from the hand's speed for this distance.
+    fn human_move(&mut self, goal: Pose, phase: Phase) -> Result<bool, SimError> {
+        let start = self.pose();
+        let distance = (0..3).map(|i| (goal.xyz_yaw[i] - start.xyz_yaw[i]).powi(2)).sum::<f64>().sqrt();
+        let turn = wrap(goal.xyz_yaw[3] - start.xyz_yaw[3]).abs();
+        let speed = self.rng.random_range(0.12..0.22); // m/s
+        let seconds = (distance / speed).max(turn / 1.2).max(0.4) * self.rng.random_range(0.9..1.2);
+        let steps = (seconds * scenarios::CONTROL_HZ).ceil() as usize;
+        let yaw_gap = wrap(goal.xyz_yaw[3] - start.xyz_yaw[3]);
+        for k in 1..=steps {
+            let s = min_jerk(k as f64 / steps as f64);
+            let mut via = goal;
+            for i in 0..3 {
+                via.xyz_yaw[i] = start.xyz_yaw[i] + s * (goal.xyz_yaw[i] - start.xyz_yaw[i]);
+            }
+            via.xyz_yaw[3] = start.xyz_yaw[3] + s * yaw_gap;
+            via.gripper = start.gripper + s * (goal.gripper - start.gripper);
+            if self.step_towards(via, phase)? {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+
+    /// An operator's approach: proportional steps with hand jitter, sometimes an overshoot that
+    /// is then corrected, and the odd pause.
+    fn teleop_move(&mut self, goal: Pose, phase: Phase) -> Result<bool, SimError> {
+        let start = self.pose();
+        let travel: Vec<f64> = (0..3).map(|i| goal.xyz_yaw[i] - start.xyz_yaw[i]).collect();
+        let distance = travel.iter().map(|d| d * d).sum::<f64>().sqrt();
+        let mut goals = vec![goal];
+        if distance > 0.03 && self.rng.random_bool(0.35) {
+            let over = self.rng.random_range(0.005..0.015) / distance;
+            let mut past = goal;
+            for (p, t) in past.xyz_yaw.iter_mut().zip(&travel) {
+                *p += t * over;
+            }
+            past.xyz_yaw[2] = past.xyz_yaw[2].max(MIN_GRASP_Z);
+            goals.insert(0, past);
+        }
+        let gain = self.rng.random_range(0.45..0.75);
+        for target in goals {
+            for _ in 0..40 {
+                let now = self.pose().xyz_yaw;
+                let gap = (0..3).map(|i| (target.xyz_yaw[i] - now[i]).powi(2)).sum::<f64>().sqrt();
+                if gap < 0.004 && wrap(target.xyz_yaw[3] - now[3]).abs() < 0.03 {
+                    break;
+                }
+                if self.rng.random_bool(0.04) {
+                    for _ in 0..self.rng.random_range(1..=3) {
+                        if self.step_towards(Pose { xyz_yaw: now, ..target }, phase)? {
+                            return Ok(true);
+                        }
+                    }
+                    continue;
+                }
+                let mut via = target;
+                for (v, n) in via.xyz_yaw.iter_mut().zip(now).take(3) {
+                    *v = n + gain * (*v - n) + self.normal(0.0015);
+                }
+                via.xyz_yaw[3] = now[3] + gain * wrap(target.xyz_yaw[3] - now[3]) + self.normal(0.01);
+                if self.step_towards(via, phase)? {
+                    return Ok(true);
+                }
+            }
+        }
+        Ok(false)
+    }
+
+    /// Closes (or opens) the fingers in place over a few steps.
+    fn set_gripper(&mut self, closure: f64, phase: Phase) -> Result<bool, SimError> {
+        let mut goal = self.pose();
+        goal.gripper = closure;
+        if self.move_to(goal, phase)? {
+            return Ok(true);
+        }
+        let settle = match self.style {
+            DemoStyle::Human => self.rng.random_range(2..=4),
+            DemoStyle::Teleop => self.rng.random_range(3..=5),
+        };
+        for _ in 0..settle {
+            if self.step_towards(goal, phase)? {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+
+    /// The grasp, in world coordinates: the TCP position and the yaw that closes the fingers
+    /// across the object, the yaw chosen nearest the current one (the fingers are symmetric).
+    fn world_grasp(&mut self, plan: &GraspPlan, jitter_along: f64) -> Result<Pose, SimError> {
+        let (origin, yaw) = self.env.object_frame()?;
+        let axis = plan.closing_angle - FRAC_PI_2;
+        let [px, py] = [plan.point[0] + jitter_along * axis.cos(), plan.point[1] + jitter_along * axis.sin()];
+        let (c, s) = (yaw.cos(), yaw.sin());
+        let x = origin[0] + c * px - s * py;
+        let y = origin[1] + s * px + c * py;
+        let z = (origin[2] + plan.z).max(MIN_GRASP_Z);
+        // The fingers close along the end-effector's y axis.
+        let current = self.pose().xyz_yaw[3];
+        let closing = yaw + plan.closing_angle - FRAC_PI_2;
+        let ee_yaw = current + wrap(2.0 * (closing - current)) / 2.0;
+        Ok(Pose { xyz_yaw: [x, y, z, ee_yaw], gripper: 0.0 })
+    }
+
+    fn plan(&mut self) -> Result<GraspPlan, SimError> {
+        let geometry = self.env.object_geometry()?;
+        let mut candidates = geometry.grasp_candidates(MAX_OPENING);
+        candidates.sort_by(|a, b| a.1.total_cmp(&b.1));
+        let plan = match self.style {
+            // A person does not always take the very best spot: one of the few best.
+            DemoStyle::Human => {
+                let pick = self.rng.random_range(0..candidates.len().clamp(1, 3));
+                candidates.get(pick).map(|c| c.0)
+            }
+            DemoStyle::Teleop => candidates.first().map(|c| c.0),
+        };
+        plan.ok_or_else(|| SimError::Config("no feasible grasp on this object".into()))
+    }
+
+    /// Reach above the object, descend, close, lift.
+    fn pick(&mut self, phases: [Phase; 3], jitter_along: f64) -> Result<bool, SimError> {
+        let plan = self.plan()?;
+        let grasp = self.world_grasp(&plan, jitter_along)?;
+        let mut above = grasp;
+        above.xyz_yaw[2] = grasp.xyz_yaw[2] + self.rng.random_range(0.06..0.1);
+        if self.style == DemoStyle::Human {
+            // People come in at an angle: the approach starts off to one side.
+            let angle = self.rng.random_range(-PI..PI);
+            let offset = self.rng.random_range(0.015..0.035);
+            above.xyz_yaw[0] += offset * angle.cos();
+            above.xyz_yaw[1] += offset * angle.sin();
+        }
+        if self.move_to(above, phases[0])? || self.move_to(grasp, phases[0])? {
+            return Ok(true);
+        }
+        if self.style == DemoStyle::Human && self.rng.random_bool(0.4) {
+            for _ in 0..self.rng.random_range(1..=3) {
+                if self.step_towards(grasp, phases[0])? {
+                    return Ok(true); // a hesitation before closing
+                }
+            }
+        }
+        if self.set_gripper(1.0, phases[1])? {
+            return Ok(true);
+        }
+        let mut lifted = self.pose();
+        lifted.xyz_yaw[2] = LIFT_Z + self.rng.random_range(-0.01..0.02);
+        self.move_to(lifted, phases[2])
+    }
+
+    fn grasp(&mut self) -> Result<(), SimError> {
+        let jitter = if self.style == DemoStyle::Human { self.rng.random_range(-0.006..0.006) } else { 0.0 };
+        self.pick([Phase::PreGrasp, Phase::Grasp, Phase::PostGrasp], jitter)?;
+        Ok(())
+    }
+
+    fn peg_in_hole(&mut self) -> Result<(), SimError> {
+        // The peg is taken with some uncertainty about where it sits between the fingers.
+        let jitter = self.rng.random_range(-0.004..0.004);
+        if self.pick([Phase::Reach, Phase::Reach, Phase::Transport], jitter)? {
+            return Ok(());
+        }
+        let Some((hole, _, top_z)) = self.env.fixture()? else {
+            return Err(SimError::Config("peg-in-hole without a fixture".into()));
+        };
+        // Vision places the hole only to within a few millimetres.
+        let (ex, ey) = (self.normal(0.004).clamp(-0.008, 0.008), self.normal(0.004).clamp(-0.008, 0.008));
+        let (peg, _) = self.env.object_pose()?;
+        let tcp = self.pose().xyz_yaw;
+        // Where the peg's centre sits relative to the TCP, as seen when it was lifted.
+        let (hold_x, hold_y) = (peg[0] - tcp[0], peg[1] - tcp[1]);
+        let peg_below_tcp = tcp[2] - peg[2];
+        let above_z = top_z + 0.015 + 0.015 + peg_below_tcp + 0.01;
+        let mut above = self.pose();
+        above.xyz_yaw[0] = hole[0] + ex - hold_x;
+        above.xyz_yaw[1] = hole[1] + ey - hold_y;
+        above.xyz_yaw[2] = above_z;
+        if self.move_to(above, Phase::Transport)? {
+            return Ok(());
+        }
+        self.insert(above)
+    }
+
+    /// Lowers the peg; when touch says it landed on the fixture instead of in the hole (the peg
+    /// is pushed up between the pads and the load on them shifts), lifts a little and tries the
+    /// next point of a spiral around the first guess.
+    fn insert(&mut self, above: Pose) -> Result<(), SimError> {
+        let spiral: Vec<[f64; 2]> = std::iter::once([0.0, 0.0])
+            .chain((1..=16).map(|k| {
+                let r = 0.0025 * (1.0 + k as f64 / 4.0);
+                let a = k as f64 * 2.4; // golden-angle steps
+                [r * a.cos(), r * a.sin()]
+            }))
+            .collect();
+        for offset in spiral {
+            let mut start = above;
+            start.xyz_yaw[0] += offset[0];
+            start.xyz_yaw[1] += offset[1];
+            if self.move_to(start, Phase::Insertion)? {
+                return Ok(());
+            }
+            let reference = self.observation.tactile.clone();
+            let mut goal = start;
+            let mut blocked = false;
+            for _ in 0..12 {
+                goal.xyz_yaw[2] -= 0.005;
+                if self.step_towards(goal, Phase::Insertion)? {
+                    return Ok(());
+                }
+                if tactile_shift(&reference, &self.observation.tactile) > 0.35 {
+                    blocked = true;
+                    break;
+                }
+            }
+            if !blocked {
+                // Down without resistance: release and let the success predicate settle.
+                self.set_gripper(0.0, Phase::Insertion)?;
+                return Ok(());
+            }
+        }
+        Ok(())
+    }
+}
+
+/// How far the pattern of load on the pads moved between two readings: the L1 distance between
+/// the normalised row profiles of both pads (0 = same pattern, 2 = disjoint), plus the relative
+/// change of the total load.
+fn tactile_shift(reference: &crate::TactileReading, now: &crate::TactileReading) -> f64 {
+    let profile = |r: &crate::TactileReading| -> Vec<f64> {
+        let rows = r.rows;
+        let mut p: Vec<f64> = (0..rows)
+            .map(|row| (0..r.cols).map(|c| r.left[row * r.cols + c] + r.right[row * r.cols + c]).sum())
+            .collect();
+        let total: f64 = p.iter().sum::<f64>().max(1e-9);
+        p.iter_mut().for_each(|v| *v /= total);
+        p
+    };
+    let (a, b) = (profile(reference), profile(now));
+    let pattern: f64 = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum();
+    let load = |r: &crate::TactileReading| r.sums().iter().sum::<f64>();
+    let change = (load(now) - load(reference)).abs() / load(reference).max(1e-6);
+    pattern + change
+}

@@ -1,0 +1,89 @@
+//! The scripted demonstrators: grasps planned from geometry, yields, determinism, and teleop
+//! actions that replay.
+mod common;
+
+use common::physics_only_env;
+use scenarios::{DemoStyle, Embodiment, Object, Outcome, Phase, Task};
+use sim::demo::record_demo;
+
+#[test]
+fn grasps_are_planned_where_a_person_would_take_the_object() {
+    let mut env = physics_only_env();
+    for &object in Task::Grasp.objects() {
+        env.reset(Task::Grasp, object, Embodiment::Robot, 0).expect("reset");
+        let geometry = env.object_geometry().expect("geometry");
+        let plan = geometry.plan_grasp(0.085).expect("a grasp");
+        assert!(plan.width > 0.008 && plan.width < 0.065, "{object}: width {}", plan.width);
+        // The closing direction is across the long axis.
+        let (lo, hi) = geometry.bounds();
+        let long_x = hi[0] - lo[0] >= hi[1] - lo[1];
+        let across = if long_x { plan.closing_angle.sin().abs() } else { plan.closing_angle.cos().abs() };
+        assert!(across > 0.99, "{object}: closes at {} rad", plan.closing_angle);
+        match object {
+            // The hammer by its handle, near the head (x from 0.06 to 0.09) but clear of it.
+            Object::Hammer => assert!(plan.point[0] < 0.045 && plan.point[0] > 0.0 && plan.width < 0.03, "{plan:?}"),
+            // The screwdriver by its handle (x < -0.015), not by the thin shaft.
+            Object::Screwdriver => assert!(plan.point[0] < -0.015 && plan.width > 0.03, "{plan:?}"),
+            _ => assert!(plan.point[0].abs() < 0.05, "{object}: {plan:?}"),
+        }
+    }
+}
+
+#[test]
+fn grasp_demos_succeed_at_least_nine_times_in_ten_for_every_object_and_style() {
+    let mut env = physics_only_env();
+    for style in DemoStyle::ALL {
+        for &object in Task::Grasp.objects() {
+            let successes = (0..10)
+                .filter(|&seed| {
+                    record_demo(&mut env, Task::Grasp, object, *style, seed).expect("demo").outcome == Outcome::Success
+                })
+                .count();
+            assert!(successes >= 9, "{style} {object}: {successes}/10");
+        }
+    }
+}
+
+#[test]
+fn human_demos_carry_no_actions_and_teleop_demos_carry_one_per_frame() {
+    let mut env = physics_only_env();
+    let human = record_demo(&mut env, Task::Grasp, Object::Banana, DemoStyle::Human, 3).expect("human");
+    assert!(human.frames.iter().all(|f| f.action.is_none()));
+    let teleop = record_demo(&mut env, Task::Grasp, Object::Banana, DemoStyle::Teleop, 3).expect("teleop");
+    assert!(teleop.frames.iter().all(|f| f.action.is_some()));
+    for demo in [&human, &teleop] {
+        let phases: Vec<Phase> = demo.frames.iter().map(|f| f.phase).collect();
+        assert_eq!(phases.first(), Some(&Phase::PreGrasp));
+        assert!(phases.contains(&Phase::Grasp));
+        assert_eq!(phases.last(), Some(&Phase::PostGrasp));
+        assert!(phases.windows(2).all(|w| w[0] <= w[1]), "phases run in order");
+    }
+}
+
+#[test]
+fn the_same_seed_gives_the_same_demo_and_seeds_differ() {
+    let mut env = physics_only_env();
+    let a = record_demo(&mut env, Task::Grasp, Object::Lego, DemoStyle::Human, 8).expect("a");
+    let b = record_demo(&mut env, Task::Grasp, Object::Lego, DemoStyle::Human, 8).expect("b");
+    let c = record_demo(&mut env, Task::Grasp, Object::Lego, DemoStyle::Human, 9).expect("c");
+    let proprio =
+        |d: &sim::demo::DemoEpisode| d.frames.iter().map(|f| f.observation.proprio.to_array()).collect::<Vec<_>>();
+    assert_eq!(proprio(&a), proprio(&b));
+    assert_ne!(proprio(&a), proprio(&c));
+}
+
+#[test]
+fn teleop_actions_replayed_open_loop_reproduce_the_success() {
+    let mut env = physics_only_env();
+    for &object in Task::Grasp.objects() {
+        let demo = record_demo(&mut env, Task::Grasp, object, DemoStyle::Teleop, 5).expect("demo");
+        assert_eq!(demo.outcome, Outcome::Success);
+        env.reset(Task::Grasp, object, Embodiment::Robot, 5).expect("reset");
+        let mut outcome = Outcome::Running;
+        for frame in &demo.frames {
+            let (_, info) = env.step(&frame.action.expect("teleop action")).expect("step");
+            outcome = info.outcome;
+        }
+        assert_eq!(outcome, Outcome::Success, "{object}: replay ended {outcome:?}");
+    }
+}
