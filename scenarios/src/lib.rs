@@ -44,10 +44,12 @@ macro_rules! named_enum {
 }
 
 pub(crate) mod names;
+mod seeds;
 mod spec;
 mod success;
 
 pub use names::{DemoStyle, Embodiment, NameError, Object, Phase, Task};
+pub use seeds::{SeedDomain, episode_seed, seed_domain};
 pub use spec::{Action, ActionError, ActionSpec, CONTROL_HZ, CameraName, TactileLayout};
 pub use success::{
     FailureReason, GraspCriterion, Outcome, PegCriterion, SuccessCriterion, SuccessTracker, TaskMeasurement,

@@ -1,0 +1,150 @@
+//! What a dataset holds: its spec, its frames, and the feature table of `info.json`.
+
+use crate::{DatasetError, Result};
+use scenarios::{DemoStyle, Object, Phase, Task};
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+/// The LeRobot dataset format version written.
+pub const CODEBASE_VERSION: &str = "v3.0";
+
+/// Everything that decides a dataset's content besides its episodes. Saved in `info.json`
+/// (under `jif_bench`) and compared on resume.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetSpec {
+    pub style: DemoStyle,
+    pub task: Task,
+    pub objects: Vec<Object>,
+    pub episodes_per_object: usize,
+    /// The user's base seed; episode seeds derive from it.
+    pub seed: u64,
+    pub fps: u32,
+    pub image_width: usize,
+    pub image_height: usize,
+    /// Camera names, in the order frames store them.
+    pub cameras: Vec<String>,
+    pub tactile_rows: usize,
+    pub tactile_cols: usize,
+    /// Episodes per data file.
+    pub episodes_per_file: usize,
+}
+
+impl DatasetSpec {
+    /// Taxels on both pads together.
+    pub fn tactile_len(&self) -> usize {
+        2 * self.tactile_rows * self.tactile_cols
+    }
+
+    pub fn has_actions(&self) -> bool {
+        self.style == DemoStyle::Teleop
+    }
+
+    /// The natural-language task of an object, as LeRobot's `task` strings.
+    pub fn task_text(&self, object: Object) -> String {
+        match self.task {
+            Task::Grasp => format!("grasp the {object}"),
+            Task::Peg => "insert the peg into the hole".to_owned(),
+        }
+    }
+
+    pub fn camera_key(camera: &str) -> String {
+        format!("observation.images.{camera}")
+    }
+
+    /// The `features` table of `info.json`.
+    pub fn features(&self) -> Value {
+        let mut features = serde_json::Map::new();
+        for camera in &self.cameras {
+            features.insert(
+                Self::camera_key(camera),
+                json!({"dtype": "image", "shape": [self.image_height, self.image_width, 3], "names": ["height", "width", "channel"]}),
+            );
+        }
+        let float = |n: usize, names: Value| json!({"dtype": "float32", "shape": [n], "names": names});
+        features.insert("observation.tactile".into(), float(self.tactile_len(), json!({"layout": ["pad", "row", "col"], "pads": ["left", "right"], "rows": self.tactile_rows, "cols": self.tactile_cols})));
+        features.insert("observation.tactile_sums".into(), float(2, json!(["left", "right"])));
+        features.insert("observation.state".into(), float(5, json!(["x", "y", "z", "yaw", "opening"])));
+        if self.has_actions() {
+            features.insert("action".into(), float(5, json!(scenarios::Action::COMPONENTS)));
+        }
+        let scalar = |dtype: &str| json!({"dtype": dtype, "shape": [1], "names": null});
+        features.insert(
+            "phase_index".into(),
+            json!({"dtype": "int64", "shape": [1], "names": Phase::ALL.iter().map(|p| p.name()).collect::<Vec<_>>()}),
+        );
+        features.insert("timestamp".into(), scalar("float32"));
+        features.insert("frame_index".into(), scalar("int64"));
+        features.insert("episode_index".into(), scalar("int64"));
+        features.insert("index".into(), scalar("int64"));
+        features.insert("task_index".into(), scalar("int64"));
+        Value::Object(features)
+    }
+
+    pub(crate) fn check_frame(&self, frame: &Frame) -> Result<()> {
+        let bad = |m: String| Err(DatasetError::Frame(m));
+        if frame.images.len() != self.cameras.len() {
+            return bad(format!("{} images for {} cameras", frame.images.len(), self.cameras.len()));
+        }
+        for image in &frame.images {
+            if (image.width, image.height) != (self.image_width, self.image_height)
+                || image.pixels.len() != image.width * image.height * 3
+            {
+                return bad(format!(
+                    "image of {}x{} ({} bytes), expected {}x{}",
+                    image.width,
+                    image.height,
+                    image.pixels.len(),
+                    self.image_width,
+                    self.image_height
+                ));
+            }
+        }
+        if frame.tactile.len() != self.tactile_len() {
+            return bad(format!("{} taxels, expected {}", frame.tactile.len(), self.tactile_len()));
+        }
+        if frame.action.is_some() != self.has_actions() {
+            return bad(format!(
+                "a {} dataset {} actions",
+                self.style,
+                if self.has_actions() { "needs" } else { "stores no" }
+            ));
+        }
+        let values =
+            frame.tactile.iter().chain(&frame.tactile_sums).chain(&frame.state).chain(frame.action.iter().flatten());
+        if values.clone().any(|v| !v.is_finite()) {
+            return bad("a non-finite value".into());
+        }
+        Ok(())
+    }
+}
+
+/// A raw RGB image, rows top to bottom.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Image {
+    pub width: usize,
+    pub height: usize,
+    pub pixels: Vec<u8>,
+}
+
+/// One frame to write.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// One image per camera, in the spec's camera order.
+    pub images: Vec<Image>,
+    /// Both pads' taxels, left then right, row-major.
+    pub tactile: Vec<f32>,
+    pub tactile_sums: [f32; 2],
+    /// `[x, y, z, yaw, opening]`.
+    pub state: [f32; 5],
+    /// `[dx, dy, dz, dyaw, gripper]`, teleop only.
+    pub action: Option<[f32; 5]>,
+    pub phase: Phase,
+}
+
+/// One finished episode to write.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recording {
+    pub object: Object,
+    pub seed: u64,
+    pub frames: Vec<Frame>,
+}
