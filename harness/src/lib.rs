@@ -1,5 +1,6 @@
 //! The JIF bench command line as a library, so that end-to-end tests drive exactly what users run.
 
+mod demos;
 mod scene;
 
 use clap::{Parser, Subcommand};
@@ -20,6 +21,8 @@ struct Cli {
 enum Command {
     /// Render a scene's three camera views and write its tactile reading.
     Scene(scene::SceneArgs),
+    /// Synthesise a demonstration dataset (LeRobot v3), or check one.
+    Demos(demos::DemosArgs),
 }
 
 /// Parses `args` (the program name first) and runs the command.
@@ -31,5 +34,6 @@ where
     let cli = Cli::try_parse_from(args)?;
     match cli.command {
         Command::Scene(args) => scene::run(args),
+        Command::Demos(args) => demos::run(args),
     }
 }

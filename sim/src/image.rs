@@ -41,6 +41,19 @@ impl RgbImage {
         std::fs::rename(&partial, path).map_err(write_err)
     }
 
+    /// The image enlarged `factor` times by repeating pixels, for people to look at.
+    pub fn upscale(&self, factor: usize) -> RgbImage {
+        let (width, height) = (self.width * factor, self.height * factor);
+        let mut pixels = Vec::with_capacity(width * height * 3);
+        for y in 0..height {
+            for x in 0..width {
+                let src = ((y / factor) * self.width + x / factor) * 3;
+                pixels.extend_from_slice(&self.pixels[src..src + 3]);
+            }
+        }
+        RgbImage { width, height, pixels }
+    }
+
     /// The images side by side, left to right, on a white background where heights differ.
     pub fn hstack(images: &[RgbImage]) -> RgbImage {
         let width = images.iter().map(|i| i.width).sum();
@@ -54,6 +67,23 @@ impl RgbImage {
                 pixels[start..start + src.len()].copy_from_slice(src);
             }
             x0 += image.width;
+        }
+        RgbImage { width, height, pixels }
+    }
+
+    /// The images one above the other, on a white background where widths differ.
+    pub fn vstack(images: &[RgbImage]) -> RgbImage {
+        let width = images.iter().map(|i| i.width).max().unwrap_or(0);
+        let height = images.iter().map(|i| i.height).sum();
+        let mut pixels = vec![255; width * height * 3];
+        let mut y0 = 0;
+        for image in images {
+            for row in 0..image.height {
+                let src = &image.pixels[row * image.width * 3..(row + 1) * image.width * 3];
+                let start = (y0 + row) * width * 3;
+                pixels[start..start + src.len()].copy_from_slice(src);
+            }
+            y0 += image.height;
         }
         RgbImage { width, height, pixels }
     }

@@ -1,0 +1,297 @@
+//! `harness demos`: synthesise demonstration datasets, check them, and look at them.
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use datasets::{Dataset, DatasetSpec, DatasetWriter, Frame, Image, Recording};
+use indicatif::{ProgressBar, ProgressStyle};
+use scenarios::{CameraName, DemoStyle, Object, Outcome, SeedDomain, Task, episode_seed};
+use sim::demo::{DemoEpisode, record_demo};
+use sim::{Env, RgbImage, SimConfig};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, mpsc};
+
+#[derive(Debug, Args)]
+pub struct DemosArgs {
+    /// Validate the dataset in DIR and print a summary instead of generating.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["style", "out"])]
+    check: Option<PathBuf>,
+    /// With --check: also write a contact sheet PNG of one episode's three views here.
+    #[arg(long, value_name = "FILE", requires = "check")]
+    sheet: Option<PathBuf>,
+    /// With --sheet: the episode to show.
+    #[arg(long, default_value_t = 0)]
+    episode: usize,
+    /// human (hand, observations only) or teleop (robot, observations and actions).
+    #[arg(long, required_unless_present = "check")]
+    style: Option<DemoStyle>,
+    #[arg(long, default_value = "grasp")]
+    task: Task,
+    /// `all` (the task's objects) or a comma-separated list.
+    #[arg(long, default_value = "all")]
+    objects: String,
+    /// Successful demonstrations kept per object.
+    #[arg(long, default_value_t = 10)]
+    per_object: usize,
+    /// Base seed; every episode's seed derives from it (demo domain, disjoint from evaluation).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Side of the camera images, in pixels.
+    #[arg(long, default_value_t = 64)]
+    image_size: usize,
+    /// Episodes per data file (also the granularity of resuming).
+    #[arg(long, default_value_t = 20)]
+    episodes_per_file: usize,
+    /// Worker threads (default: all cores). The output does not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Output folder.
+    #[arg(long, required_unless_present = "check")]
+    out: Option<PathBuf>,
+}
+
+pub fn run(args: DemosArgs) -> Result<()> {
+    if let Some(dir) = &args.check {
+        return check(dir, args.sheet.as_ref(), args.episode);
+    }
+    let (Some(style), Some(out)) = (args.style, args.out.clone()) else { bail!("--style and --out are required") };
+    let objects: Vec<Object> = if args.objects == "all" {
+        args.task.objects().to_vec()
+    } else {
+        args.objects.split(',').map(|o| o.trim().parse::<Object>()).collect::<Result<_, _>>()?
+    };
+    for &object in &objects {
+        args.task.check_object(object)?;
+    }
+    if args.per_object == 0 || args.episodes_per_file == 0 {
+        bail!("--per-object and --episodes-per-file must be at least 1");
+    }
+    let sim_config = SimConfig { image_width: args.image_size, image_height: args.image_size, ..SimConfig::default() };
+    sim_config.validate()?;
+    let spec = DatasetSpec {
+        style,
+        task: args.task,
+        objects: objects.clone(),
+        episodes_per_object: args.per_object,
+        seed: args.seed,
+        fps: scenarios::CONTROL_HZ as u32,
+        image_width: args.image_size,
+        image_height: args.image_size,
+        cameras: CameraName::ALL.iter().map(|c| c.name().to_owned()).collect(),
+        tactile_rows: sim_config.tactile.rows,
+        tactile_cols: sim_config.tactile.cols,
+        episodes_per_file: args.episodes_per_file,
+    };
+    let mut writer = DatasetWriter::open(&out, spec.clone())?;
+    if writer.is_complete() {
+        println!("{} is already complete", out.display());
+        return check(&out, None, 0);
+    }
+    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
+    let total = (objects.len() * args.per_object) as u64;
+    let bar = ProgressBar::new(total).with_position(writer.episodes_done() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} demos [{bar:30}] {pos}/{len} {per_sec} eta {eta} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut attempts: BTreeMap<Object, u64> = BTreeMap::new();
+    for (k, &object) in objects.iter().enumerate() {
+        let kept_before = writer.episodes_done().saturating_sub(k * args.per_object).min(args.per_object);
+        let first_attempt = writer.last_attempt(object).map_or(0, |a| a + 1);
+        let needed = args.per_object - kept_before;
+        let tried = generate(
+            &sim_config,
+            args.task,
+            object,
+            style,
+            args.seed,
+            first_attempt,
+            needed,
+            threads,
+            |episode, attempt| {
+                writer.push(to_recording(&episode), attempt)?;
+                bar.inc(1);
+                Ok(())
+            },
+            &bar,
+        )?;
+        attempts.insert(object, tried);
+        bar.set_message(format!("{object}: kept {} of {} attempts", args.per_object, tried));
+    }
+    writer.finish(&attempts)?;
+    bar.finish();
+    check(&out, None, 0)
+}
+
+/// Runs attempts `first..` of `object` on `threads` workers until `needed` successes were handed
+/// to `keep`, in attempt order, whatever the thread count. Returns the number of the attempt after
+/// the last one kept (the attempts made, counting those before a resume).
+#[allow(clippy::too_many_arguments)]
+fn generate(
+    config: &SimConfig,
+    task: Task,
+    object: Object,
+    style: DemoStyle,
+    base_seed: u64,
+    first: u64,
+    needed: usize,
+    threads: usize,
+    mut keep: impl FnMut(DemoEpisode, u64) -> Result<()>,
+    bar: &ProgressBar,
+) -> Result<u64> {
+    if needed == 0 {
+        return Ok(first);
+    }
+    let next = Arc::new(AtomicU64::new(first));
+    let stop = Arc::new(AtomicU64::new(u64::MAX));
+    let (send, receive) = mpsc::sync_channel::<(u64, Result<DemoEpisode, sim::SimError>)>(threads * 4);
+    std::thread::scope(|scope| -> Result<u64> {
+        for _ in 0..threads {
+            let (next, stop, send) = (next.clone(), stop.clone(), send.clone());
+            scope.spawn(move || {
+                let mut env = match Env::new(config.clone()) {
+                    Ok(env) => env,
+                    Err(e) => return drop(send.send((u64::MAX, Err(e)))),
+                };
+                loop {
+                    let attempt = next.fetch_add(1, Ordering::SeqCst);
+                    if attempt >= stop.load(Ordering::SeqCst) {
+                        return;
+                    }
+                    let seed = episode_seed(SeedDomain::Demo, base_seed, object, attempt);
+                    if send.send((attempt, record_demo(&mut env, task, object, style, seed))).is_err() {
+                        return;
+                    }
+                }
+            });
+        }
+        drop(send);
+        let outcome = collect(&receive, first, needed, &stop, &mut keep, object, style, bar);
+        // Unblock workers waiting to send results nobody will read, so that the scope can end.
+        drop(receive);
+        outcome
+    })
+}
+
+/// Takes the workers' results in attempt order, keeping successes until `needed` were kept.
+#[allow(clippy::too_many_arguments)]
+fn collect(
+    receive: &mpsc::Receiver<(u64, Result<DemoEpisode, sim::SimError>)>,
+    first: u64,
+    needed: usize,
+    stop: &AtomicU64,
+    keep: &mut impl FnMut(DemoEpisode, u64) -> Result<()>,
+    object: Object,
+    style: DemoStyle,
+    bar: &ProgressBar,
+) -> Result<u64> {
+    {
+        // Results arrive out of order; keep them in attempt order.
+        let mut waiting: BTreeMap<u64, DemoEpisode> = BTreeMap::new();
+        let mut cursor = first;
+        let mut kept = 0;
+        let mut failed = 0u64;
+        for (attempt, result) in receive.iter() {
+            let episode = result.with_context(|| format!("{style} demo of the {object}, attempt {attempt}"))?;
+            waiting.insert(attempt, episode);
+            while let Some(episode) = waiting.remove(&cursor) {
+                cursor += 1;
+                if episode.outcome == Outcome::Success {
+                    keep(episode, cursor - 1)?;
+                    kept += 1;
+                    if kept == needed {
+                        stop.store(0, Ordering::SeqCst);
+                        return Ok(cursor);
+                    }
+                } else {
+                    failed += 1;
+                    bar.set_message(format!("{object}: {failed} failed attempts"));
+                }
+            }
+        }
+        bail!("the workers stopped before {needed} {object} demos were made")
+    }
+}
+
+fn to_image(image: &RgbImage) -> Image {
+    Image { width: image.width, height: image.height, pixels: image.pixels.clone() }
+}
+
+fn to_recording(episode: &DemoEpisode) -> Recording {
+    let frames = episode
+        .frames
+        .iter()
+        .map(|f| {
+            let o = &f.observation;
+            let sums = o.tactile.sums();
+            Frame {
+                images: o.images.iter().map(to_image).collect(),
+                tactile: o.tactile.left.iter().chain(&o.tactile.right).map(|&v| v as f32).collect(),
+                tactile_sums: [sums[0] as f32, sums[1] as f32],
+                state: o.proprio.to_array().map(|v| v as f32),
+                action: f.action.map(|a| a.to_array().map(|v| v as f32)),
+                phase: f.phase,
+            }
+        })
+        .collect();
+    Recording { object: episode.object, seed: episode.seed, frames }
+}
+
+fn check(dir: &PathBuf, sheet: Option<&PathBuf>, episode: usize) -> Result<()> {
+    let dataset = Dataset::open(dir)?;
+    let spec = dataset.spec();
+    println!(
+        "{}: {} {} demos, {} episodes, {} frames, {:.1} MB ({:.2} MB per episode), {}x{} images, actions: {}",
+        dir.display(),
+        spec.style,
+        spec.task,
+        dataset.episodes().len(),
+        dataset.total_frames(),
+        dataset.size_bytes() as f64 / 1e6,
+        dataset.size_bytes() as f64 / 1e6 / dataset.episodes().len().max(1) as f64,
+        spec.image_width,
+        spec.image_height,
+        if spec.has_actions() { "yes" } else { "no" },
+    );
+    for object in &spec.objects {
+        let frames: usize = dataset.episodes().iter().filter(|e| e.object == *object).map(|e| e.length).sum();
+        let y = &dataset.yields()[object.name()];
+        println!(
+            "  {object:<12} {} episodes, {frames} frames, yield {}/{} = {:.0}%",
+            y["kept"],
+            y["kept"],
+            y["attempts"],
+            100.0 * y["yield"].as_f64().unwrap_or(0.0)
+        );
+    }
+    if let Some(path) = sheet {
+        write_sheet(&dataset, episode, path)?;
+        println!("wrote {} (episode {episode}: rows are the views, columns frames)", path.display());
+    }
+    Ok(())
+}
+
+/// Enlargement of the contact sheet's frames, for people.
+const SHEET_SCALE: usize = 3;
+
+/// A contact sheet: one row per camera, eight frames spread over the episode, enlarged.
+fn write_sheet(dataset: &Dataset, episode: usize, path: &PathBuf) -> Result<()> {
+    let frames = dataset.read_episode(episode)?;
+    let columns = 8.min(frames.len());
+    let picks: Vec<usize> = (0..columns).map(|i| i * (frames.len() - 1) / (columns - 1).max(1)).collect();
+    let rows: Vec<RgbImage> = (0..dataset.spec().cameras.len())
+        .map(|camera| {
+            let views: Vec<RgbImage> = picks
+                .iter()
+                .map(|&f| {
+                    let image = &frames[f].images[camera];
+                    RgbImage { width: image.width, height: image.height, pixels: image.pixels.clone() }
+                })
+                .collect();
+            RgbImage::hstack(&views)
+        })
+        .collect();
+    RgbImage::vstack(&rows).upscale(SHEET_SCALE).save_png(path)?;
+    Ok(())
+}

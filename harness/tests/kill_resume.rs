@@ -1,0 +1,75 @@
+//! A demo generation killed mid-way and started again with the same command finishes with the
+//! same bytes as an uninterrupted run.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+fn command(out: &Path) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_harness"));
+    cmd.args([
+        "demos",
+        "--style",
+        "teleop",
+        "--objects",
+        "eggplant,lego",
+        "--per-object",
+        "4",
+        "--episodes-per-file",
+        "2",
+        "--seed",
+        "9",
+        "--threads",
+        "1",
+        "--out",
+    ])
+    .arg(out)
+    .stdout(std::process::Stdio::null())
+    .stderr(std::process::Stdio::null());
+    cmd
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_owned()];
+    while let Some(d) = stack.pop() {
+        for entry in std::fs::read_dir(&d).expect("dir") {
+            let path = entry.expect("entry").path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                out.push((
+                    path.strip_prefix(dir).expect("prefix").display().to_string(),
+                    std::fs::read(&path).expect("read"),
+                ));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn a_killed_generation_resumes_to_the_bytes_of_an_uninterrupted_one() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let straight = tmp.path().join("straight");
+    assert!(command(&straight).status().expect("run").success());
+
+    let killed = tmp.path().join("killed");
+    let mut child = command(&killed).spawn().expect("spawn");
+    let first_file = killed.join("data/chunk-000/file-000.parquet");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !first_file.exists() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().expect("kill");
+    child.wait().expect("wait");
+    assert!(first_file.exists(), "the first data file appeared before the kill");
+    assert!(!killed.join("meta/info.json").exists(), "a killed run does not look complete");
+
+    assert!(command(&killed).status().expect("resume").success());
+    let (a, b) = (files(&straight), files(&killed));
+    assert_eq!(a.iter().map(|f| &f.0).collect::<Vec<_>>(), b.iter().map(|f| &f.0).collect::<Vec<_>>());
+    let differing: Vec<&String> = a.iter().zip(&b).filter(|(x, y)| x.1 != y.1).map(|(x, _)| &x.0).collect();
+    assert!(differing.is_empty(), "files differ after the resume: {differing:?}");
+}

@@ -1,0 +1,107 @@
+//! `harness demos` as a user runs it: generate, check, resume, and open with pyarrow.
+
+use std::path::Path;
+use std::process::Command;
+
+/// Runs the harness with `args`, returning the error's whole cause chain as text.
+fn run(args: &[&str]) -> Result<(), String> {
+    harness::run(std::iter::once("harness").chain(args.iter().copied())).map_err(|e| format!("{e:#}"))
+}
+
+fn generate(out: &Path, style: &str, threads: &str) {
+    run(&[
+        "demos",
+        "--style",
+        style,
+        "--objects",
+        "eggplant,hammer",
+        "--per-object",
+        "3",
+        "--episodes-per-file",
+        "2",
+        "--seed",
+        "5",
+        "--threads",
+        threads,
+        "--out",
+        out.to_str().expect("utf-8"),
+    ])
+    .expect("harness demos");
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_owned()];
+    while let Some(d) = stack.pop() {
+        for entry in std::fs::read_dir(&d).expect("dir") {
+            let path = entry.expect("entry").path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                out.push((
+                    path.strip_prefix(dir).expect("prefix").display().to_string(),
+                    std::fs::read(&path).expect("read"),
+                ));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn demos_are_the_same_bytes_whatever_the_thread_count_and_check_passes() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let (one, two) = (tmp.path().join("one"), tmp.path().join("two"));
+    generate(&one, "teleop", "1");
+    generate(&two, "teleop", "2");
+    let (a, b) = (files(&one), files(&two));
+    assert_eq!(a.iter().map(|f| &f.0).collect::<Vec<_>>(), b.iter().map(|f| &f.0).collect::<Vec<_>>());
+    assert!(a.iter().zip(&b).all(|(x, y)| x.1 == y.1), "thread count changed the bytes");
+
+    let sheet = tmp.path().join("sheet.png");
+    run(&[
+        "demos",
+        "--check",
+        one.to_str().expect("utf-8"),
+        "--sheet",
+        sheet.to_str().expect("utf-8"),
+        "--episode",
+        "4",
+    ])
+    .expect("check");
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&sheet).expect("sheet")));
+    let info = decoder.read_info().expect("png");
+    assert_eq!(
+        (info.info().width, info.info().height),
+        (3 * 8 * 64, 3 * 3 * 64),
+        "eight frames of three views, enlarged three times"
+    );
+}
+
+#[test]
+fn a_human_dataset_has_no_actions_and_opens_in_pyarrow() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let dir = tmp.path().join("human");
+    generate(&dir, "human", "2");
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("meta/info.json")).expect("info")).expect("json");
+    assert!(info["features"].get("action").is_none());
+    assert_eq!(info["total_episodes"], 6);
+    assert!(
+        run(&["demos", "--check", tmp.path().to_str().expect("utf-8")])
+            .expect_err("not a dataset")
+            .contains("not a dataset")
+    );
+
+    let has_pyarrow = Command::new("python3").args(["-c", "import pyarrow"]).status().is_ok_and(|s| s.success());
+    if !has_pyarrow {
+        eprintln!("pyarrow is not installed: skipping the Python check (pip install pyarrow)");
+        return;
+    }
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/check_dataset.py");
+    let output = Command::new("python3").arg(script).arg(&dir).output().expect("python3");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
+    assert!(stdout.contains("action column: no"), "{stdout}");
+}
