@@ -8,7 +8,7 @@ use scenarios::{CameraName, DemoStyle, Object, Outcome, SeedDomain, Task, episod
 use sim::demo::{DemoEpisode, record_demo};
 use sim::{Env, RgbImage, SimConfig};
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, mpsc};
 
@@ -238,7 +238,7 @@ fn to_recording(episode: &DemoEpisode) -> Recording {
     Recording { object: episode.object, seed: episode.seed, frames }
 }
 
-fn check(dir: &PathBuf, sheet: Option<&PathBuf>, episode: usize) -> Result<()> {
+fn check(dir: &Path, sheet: Option<&PathBuf>, episode: usize) -> Result<()> {
     let dataset = Dataset::open(dir)?;
     let spec = dataset.spec();
     println!(
@@ -276,7 +276,7 @@ fn check(dir: &PathBuf, sheet: Option<&PathBuf>, episode: usize) -> Result<()> {
 const SHEET_SCALE: usize = 3;
 
 /// A contact sheet: one row per camera, eight frames spread over the episode, enlarged.
-fn write_sheet(dataset: &Dataset, episode: usize, path: &PathBuf) -> Result<()> {
+fn write_sheet(dataset: &Dataset, episode: usize, path: &Path) -> Result<()> {
     let frames = dataset.read_episode(episode)?;
     let columns = 8.min(frames.len());
     let picks: Vec<usize> = (0..columns).map(|i| i * (frames.len() - 1) / (columns - 1).max(1)).collect();
