@@ -118,6 +118,21 @@ impl DatasetSpec {
     }
 }
 
+/// One episode's entry in `meta/episodes`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeInfo {
+    pub index: usize,
+    pub object: Object,
+    pub seed: u64,
+    /// Index of the attempt (successful or not) that produced it, per object.
+    pub attempt: u64,
+    pub length: usize,
+    /// Global index of its first frame.
+    pub from: usize,
+    pub file_index: usize,
+    pub task_index: usize,
+}
+
 /// A raw RGB image, rows top to bottom.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Image {
@@ -126,7 +141,7 @@ pub struct Image {
     pub pixels: Vec<u8>,
 }
 
-/// One frame to write.
+/// One frame, as written and as read back.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frame {
     /// One image per camera, in the spec's camera order.

@@ -22,7 +22,7 @@ mod writer;
 
 pub use error::DatasetError;
 pub use format::{CODEBASE_VERSION, DatasetSpec, Frame, Image, Recording};
-pub use reader::{Dataset, EpisodeInfo, FrameData};
+pub use reader::Dataset;
 pub use stats::FeatureStats;
 pub use writer::DatasetWriter;
 

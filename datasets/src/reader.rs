@@ -1,7 +1,7 @@
 //! Reading a dataset, validated on open: `info.json` against the spec, every data file's schema
 //! against the features, row counts against the episode metadata, statistics finite.
 
-use crate::format::{CODEBASE_VERSION, DatasetSpec, Image};
+use crate::format::{CODEBASE_VERSION, DatasetSpec, EpisodeInfo, Frame, Image};
 use crate::stats::FeatureStats;
 use crate::writer::{data_file, data_schema, episodes_file};
 use crate::{DatasetError, Result};
@@ -14,32 +14,6 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use scenarios::{Object, Phase};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-
-/// One episode's entry in `meta/episodes`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct EpisodeInfo {
-    pub index: usize,
-    pub object: Object,
-    pub seed: u64,
-    pub attempt: u64,
-    pub length: usize,
-    /// Global index of its first frame.
-    pub from: usize,
-    pub file_index: usize,
-    pub task_index: usize,
-}
-
-/// One decoded frame.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FrameData {
-    pub images: Vec<Image>,
-    pub tactile: Vec<f32>,
-    pub tactile_sums: [f32; 2],
-    pub state: [f32; 5],
-    pub action: Option<[f32; 5]>,
-    pub phase: Phase,
-    pub frame_index: usize,
-}
 
 /// An opened, validated dataset.
 #[derive(Debug, Clone)]
@@ -250,7 +224,7 @@ impl Dataset {
     }
 
     /// The decoded frames of episode `index`.
-    pub fn read_episode(&self, index: usize) -> Result<Vec<FrameData>> {
+    pub fn read_episode(&self, index: usize) -> Result<Vec<Frame>> {
         let episode =
             self.episodes.get(index).ok_or_else(|| DatasetError::invalid(&self.dir, format!("no episode {index}")))?;
         let path = data_file(&self.dir, episode.file_index);
@@ -293,7 +267,7 @@ impl Dataset {
                     v.try_into().map_err(|_| DatasetError::invalid(&path, "a 5-vector of another length"))
                 };
                 let sums = row_values(sums, row);
-                frames.push(FrameData {
+                frames.push(Frame {
                     images,
                     tactile: row_values(tactile, row),
                     tactile_sums: [sums[0], sums[1]],
@@ -302,8 +276,10 @@ impl Dataset {
                     phase: *Phase::ALL
                         .get(phase.value(row) as usize)
                         .ok_or_else(|| DatasetError::invalid(&path, "phase index out of range"))?,
-                    frame_index: frame_index.value(row) as usize,
                 });
+                if frame_index.value(row) as usize != frames.len() - 1 {
+                    return Err(DatasetError::invalid(&path, format!("episode {index}'s frames are out of order")));
+                }
             }
         }
         if frames.len() != episode.length {

@@ -1,7 +1,7 @@
 //! Writing a dataset: data files of a fixed number of episodes, each written atomically and
 //! recorded in `progress.json`; the metadata, with `info.json` last, once every episode is in.
 
-use crate::format::{CODEBASE_VERSION, DatasetSpec, Recording};
+use crate::format::{CODEBASE_VERSION, DatasetSpec, EpisodeInfo, Recording};
 use crate::stats::RunningStats;
 use crate::{DatasetError, Result};
 use arrow_array::{
@@ -17,25 +17,11 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// One episode as `meta/episodes` records it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub(crate) struct EpisodeMeta {
-    pub episode_index: usize,
-    pub object: Object,
-    pub seed: u64,
-    /// Index of the attempt (successful or not) that produced it, per object.
-    pub attempt: u64,
-    pub length: usize,
-    pub from: usize,
-    pub file_index: usize,
-    pub task_index: usize,
-}
-
 /// What `progress.json` remembers of an unfinished generation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 struct Progress {
     spec: DatasetSpec,
-    episodes: Vec<EpisodeMeta>,
+    episodes: Vec<EpisodeInfo>,
     files: usize,
     stats: BTreeMap<String, RunningStats>,
 }
@@ -274,8 +260,8 @@ impl DatasetWriter {
                 index.push((from + f) as i64);
                 task_index.push(task as i64);
             }
-            metas.push(EpisodeMeta {
-                episode_index: episode,
+            metas.push(EpisodeInfo {
+                index: episode,
                 object: recording.object,
                 seed: recording.seed,
                 attempt,
@@ -351,7 +337,7 @@ impl DatasetWriter {
         write_atomically(&tasks_path, &to_parquet(schema, columns, &tasks_path)?)?;
         // Episodes.
         let episodes_path = episodes_file(&dir);
-        let ints = |f: &dyn Fn(&EpisodeMeta) -> i64| -> ArrayRef {
+        let ints = |f: &dyn Fn(&EpisodeInfo) -> i64| -> ArrayRef {
             Arc::new(Int64Array::from(episodes.iter().map(f).collect::<Vec<_>>()))
         };
         let mut task_builder = arrow_array::builder::ListBuilder::new(arrow_array::builder::StringBuilder::new());
@@ -374,7 +360,7 @@ impl DatasetWriter {
             Field::new("attempt", DataType::Int64, false),
         ]);
         let columns: Vec<ArrayRef> = vec![
-            ints(&|e| e.episode_index as i64),
+            ints(&|e| e.index as i64),
             Arc::new(task_builder.finish()),
             ints(&|e| e.length as i64),
             ints(&|e| e.from as i64),

@@ -63,25 +63,6 @@ fn write_all(dir: &Path, spec: &DatasetSpec, stop_after: Option<usize>) {
     writer.finish(&attempts).expect("finish");
 }
 
-fn all_bytes(dir: &Path) -> BTreeMap<String, Vec<u8>> {
-    let mut files = BTreeMap::new();
-    let mut stack = vec![dir.to_owned()];
-    while let Some(d) = stack.pop() {
-        for entry in std::fs::read_dir(&d).expect("read dir") {
-            let path = entry.expect("entry").path();
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                files.insert(
-                    path.strip_prefix(dir).expect("prefix").display().to_string(),
-                    std::fs::read(&path).expect("read"),
-                );
-            }
-        }
-    }
-    files
-}
-
 #[test]
 fn a_teleop_dataset_round_trips_through_the_reader() {
     let dir = tempfile::tempdir().expect("dir");
@@ -96,13 +77,7 @@ fn a_teleop_dataset_round_trips_through_the_reader() {
         let frames = dataset.read_episode(episode).expect("read");
         assert_eq!(dataset.episodes()[episode].object, expected.object);
         assert_eq!(dataset.episodes()[episode].seed, expected.seed);
-        for (f, (got, want)) in frames.iter().zip(&expected.frames).enumerate() {
-            assert_eq!(got.frame_index, f);
-            assert_eq!(
-                (&got.images, &got.tactile, got.tactile_sums, got.state, got.action, got.phase),
-                (&want.images, &want.tactile, want.tactile_sums, want.state, want.action, want.phase)
-            );
-        }
+        assert_eq!(frames, expected.frames, "episode {episode} reads back as written");
     }
     let state = &dataset.stats()["observation.state"];
     assert!((state.max[0] - 0.09).abs() < 1e-6 && state.min[0] == 0.0, "{state:?}");
@@ -136,10 +111,7 @@ fn an_interrupted_generation_is_incomplete_and_resumes_to_the_same_bytes() {
     assert_eq!(writer.last_attempt(Object::Hammer), Some(3));
     drop(writer);
     write_all(resumed.path(), &spec, None);
-    let (a, b) = (all_bytes(straight.path()), all_bytes(resumed.path()));
-    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
-    let differing: Vec<&String> = a.iter().filter(|(name, bytes)| b[*name] != **bytes).map(|(name, _)| name).collect();
-    assert!(differing.is_empty(), "files differ after a resume: {differing:?}");
+    e2e::assert_same_tree(straight.path(), resumed.path());
 
     let other = DatasetSpec { episodes_per_object: 4, ..spec };
     assert!(matches!(DatasetWriter::open(resumed.path(), other), Err(DatasetError::SpecMismatch { .. })));
@@ -151,7 +123,7 @@ fn corrupt_and_truncated_files_are_named_in_the_error() {
     write_all(dir.path(), &spec(DemoStyle::Teleop), None);
     let corrupt = |rel: &str, edit: &dyn Fn(Vec<u8>) -> Vec<u8>| {
         let copy = tempfile::tempdir().expect("dir");
-        for (name, bytes) in all_bytes(dir.path()) {
+        for (name, bytes) in e2e::tree_bytes(dir.path()) {
             let path = copy.path().join(&name);
             std::fs::create_dir_all(path.parent().expect("parent")).expect("mkdir");
             std::fs::write(&path, if name == rel { edit(bytes) } else { bytes }).expect("write");

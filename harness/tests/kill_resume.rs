@@ -29,26 +29,6 @@ fn command(out: &Path) -> Command {
     cmd
 }
 
-fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_owned()];
-    while let Some(d) = stack.pop() {
-        for entry in std::fs::read_dir(&d).expect("dir") {
-            let path = entry.expect("entry").path();
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                out.push((
-                    path.strip_prefix(dir).expect("prefix").display().to_string(),
-                    std::fs::read(&path).expect("read"),
-                ));
-            }
-        }
-    }
-    out.sort();
-    out
-}
-
 #[test]
 fn a_killed_generation_resumes_to_the_bytes_of_an_uninterrupted_one() {
     let tmp = tempfile::tempdir().expect("dir");
@@ -68,8 +48,5 @@ fn a_killed_generation_resumes_to_the_bytes_of_an_uninterrupted_one() {
     assert!(!killed.join("meta/info.json").exists(), "a killed run does not look complete");
 
     assert!(command(&killed).status().expect("resume").success());
-    let (a, b) = (files(&straight), files(&killed));
-    assert_eq!(a.iter().map(|f| &f.0).collect::<Vec<_>>(), b.iter().map(|f| &f.0).collect::<Vec<_>>());
-    let differing: Vec<&String> = a.iter().zip(&b).filter(|(x, y)| x.1 != y.1).map(|(x, _)| &x.0).collect();
-    assert!(differing.is_empty(), "files differ after the resume: {differing:?}");
+    e2e::assert_same_tree(&straight, &killed);
 }

@@ -29,35 +29,13 @@ fn generate(out: &Path, style: &str, threads: &str) {
     .expect("harness demos");
 }
 
-fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_owned()];
-    while let Some(d) = stack.pop() {
-        for entry in std::fs::read_dir(&d).expect("dir") {
-            let path = entry.expect("entry").path();
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                out.push((
-                    path.strip_prefix(dir).expect("prefix").display().to_string(),
-                    std::fs::read(&path).expect("read"),
-                ));
-            }
-        }
-    }
-    out.sort();
-    out
-}
-
 #[test]
 fn demos_are_the_same_bytes_whatever_the_thread_count_and_check_passes() {
     let tmp = tempfile::tempdir().expect("dir");
     let (one, two) = (tmp.path().join("one"), tmp.path().join("two"));
     generate(&one, "teleop", "1");
     generate(&two, "teleop", "2");
-    let (a, b) = (files(&one), files(&two));
-    assert_eq!(a.iter().map(|f| &f.0).collect::<Vec<_>>(), b.iter().map(|f| &f.0).collect::<Vec<_>>());
-    assert!(a.iter().zip(&b).all(|(x, y)| x.1 == y.1), "thread count changed the bytes");
+    e2e::assert_same_tree(&one, &two);
 
     let sheet = tmp.path().join("sheet.png");
     run(&[
