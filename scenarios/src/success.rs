@@ -31,7 +31,7 @@ pub struct PegCriterion {
 
 impl Default for PegCriterion {
     fn default() -> Self {
-        Self { insertion_depth: 0.02, hold_duration: 0.2 }
+        Self { insertion_depth: 0.01, hold_duration: 0.2 }
     }
 }
 
@@ -255,9 +255,9 @@ mod tests {
         };
         let mut tracker = SuccessTracker::new(SuccessCriterion::for_task(Task::Peg));
         assert_eq!(tracker.update(&peg(0.03, 0.03)), Outcome::Running, "beside the hole");
-        assert_eq!(tracker.update(&peg(0.01, 0.0)), Outcome::Running, "not deep enough");
-        assert_eq!(tracker.update(&peg(0.021, 0.002)), Outcome::Running);
-        assert_eq!(tracker.update(&peg(0.021, 0.002)), Outcome::Success, "held 0.2 s");
+        assert_eq!(tracker.update(&peg(0.009, 0.0)), Outcome::Running, "not deep enough");
+        assert_eq!(tracker.update(&peg(0.011, 0.002)), Outcome::Running);
+        assert_eq!(tracker.update(&peg(0.011, 0.002)), Outcome::Success, "held 0.2 s");
     }
 
     #[test]

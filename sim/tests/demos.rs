@@ -45,6 +45,18 @@ fn grasp_demos_succeed_at_least_nine_times_in_ten_for_every_object_and_style() {
 }
 
 #[test]
+fn human_peg_in_hole_demos_succeed_at_least_nine_times_in_ten() {
+    let mut env = physics_only_env();
+    let successes = (0..10)
+        .filter(|&seed| {
+            record_demo(&mut env, Task::Peg, Object::Peg, DemoStyle::Human, seed).expect("demo").outcome
+                == Outcome::Success
+        })
+        .count();
+    assert!(successes >= 9, "human peg-in-hole: {successes}/10");
+}
+
+#[test]
 fn human_demos_carry_no_actions_and_teleop_demos_carry_one_per_frame() {
     let mut env = physics_only_env();
     let human = record_demo(&mut env, Task::Grasp, Object::Banana, DemoStyle::Human, 3).expect("human");
