@@ -348,7 +348,7 @@ impl Demonstrator<'_> {
             }
         }
         probes.sort_by(|a, b| a[0].hypot(a[1]).total_cmp(&b[0].hypot(b[1])));
-        // A lighter grip, so that a peg that meets the fixture slides up between the pads and the
+        // A lighter grip, so that a peg that meets the fixture shifts between the pads and the
         // touch sensors feel it.
         if self.set_gripper(INSERTION_GRIP, Phase::Insertion)? {
             return Ok(());
@@ -410,8 +410,9 @@ const WIGGLE_STEPS: usize = 8;
 const PROBE_SPACING: f64 = 0.002;
 /// Height of the peg's bottom above the fixture's top while hopping between probes, metres.
 const HOVER: f64 = 0.002;
-/// Gripper closure while inserting: firm enough to carry the peg, light enough to let it slip.
-const INSERTION_GRIP: f64 = 0.6;
+/// Gripper closure while inserting: a little lighter than the carrying grip, so that a peg
+/// pushed against the fixture rocks between the pads and the load on them shifts.
+const INSERTION_GRIP: f64 = 0.9;
 /// Half the peg's side, metres.
 const PEG_HALF: f64 = 0.015;
 /// How far above the peg's centre the fingers take it, metres: high enough that the fingertips
@@ -419,8 +420,9 @@ const PEG_HALF: f64 = 0.015;
 /// fingertip caps reach less far below its TCP than the gripper's pads.
 const GRIPPER_PEG_GRASP_ABOVE_CENTRE: f64 = 0.016;
 const HAND_PEG_GRASP_ABOVE_CENTRE: f64 = 0.013;
-/// Depth below the fixture's top the insertion aims for, metres (the criterion asks for 10 mm).
-const INSERTION_TARGET: f64 = 0.013;
+/// Depth below the fixture's top the insertion aims for, metres (the criterion asks for 10 mm;
+/// aiming deeper makes up for the peg riding up in the grip).
+const INSERTION_TARGET: f64 = 0.016;
 /// Descent per control step during insertion, metres.
 const INSERTION_STEP: f64 = 0.002;
 

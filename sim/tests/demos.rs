@@ -87,10 +87,11 @@ fn the_same_seed_gives_the_same_demo_and_seeds_differ() {
 #[test]
 fn teleop_actions_replayed_open_loop_reproduce_the_success() {
     let mut env = physics_only_env();
-    for &object in Task::Grasp.objects() {
-        let demo = record_demo(&mut env, Task::Grasp, object, DemoStyle::Teleop, 5).expect("demo");
-        assert_eq!(demo.outcome, Outcome::Success);
-        env.reset(Task::Grasp, object, Embodiment::Robot, 5).expect("reset");
+    let scenes = Task::Grasp.objects().iter().map(|&o| (Task::Grasp, o)).chain([(Task::Peg, Object::Peg)]);
+    for (task, object) in scenes {
+        let demo = record_demo(&mut env, task, object, DemoStyle::Teleop, 5).expect("demo");
+        assert_eq!(demo.outcome, Outcome::Success, "{object}");
+        env.reset(task, object, Embodiment::Robot, 5).expect("reset");
         let mut outcome = Outcome::Running;
         for frame in &demo.frames {
             let (_, info) = env.step(&frame.action.expect("teleop action")).expect("step");
