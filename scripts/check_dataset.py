@@ -17,7 +17,11 @@ def main() -> None:
     info = json.loads((root / "meta/info.json").read_text())
     assert info["codebase_version"] == "v3.0", info["codebase_version"]
     episodes = pq.read_table(root / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
-    tasks = pq.read_table(root / "meta/tasks.parquet").to_pylist()
+    tasks_table = pq.read_table(root / "meta/tasks.parquet")
+    pandas_meta = json.loads(tasks_table.schema.metadata[b"pandas"])
+    assert pandas_meta["index_columns"] == ["__index_level_0__"], "tasks are indexed by their text"
+    tasks = tasks_table.to_pylist()
+    print("tasks: " + ", ".join(f"{t['task_index']}={t['__index_level_0__']!r}" for t in tasks))
     assert len(episodes) == info["total_episodes"], "episode count"
     assert len(tasks) == info["total_tasks"], "task count"
     print(f"info: {info['total_episodes']} episodes, {info['total_frames']} frames at {info['fps']} fps")

@@ -34,6 +34,9 @@ pub(crate) fn episodes_file(dir: &Path) -> PathBuf {
     dir.join("meta/episodes/chunk-000/file-000.parquet")
 }
 
+/// The column pandas names an unnamed DataFrame index.
+const TASK_INDEX_COLUMN: &str = "__index_level_0__";
+
 /// Writes `bytes` to `path` through a synced temporary file and a rename.
 pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
     use std::io::Write;
@@ -326,10 +329,23 @@ impl DatasetWriter {
             spec.objects.iter().map(|o| spec.task_text(*o)).collect()
         };
         let tasks_path = dir.join("meta/tasks.parquet");
+        // LeRobot reads this table with pandas and looks tasks up by the frame's index: the task
+        // strings are the DataFrame's index, which pandas marks in the `pandas` schema metadata.
+        let pandas = json!({
+            "index_columns": [TASK_INDEX_COLUMN],
+            "column_indexes": [{"name": null, "field_name": null, "pandas_type": "unicode", "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+            "columns": [
+                {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": null},
+                {"name": null, "field_name": TASK_INDEX_COLUMN, "pandas_type": "unicode", "numpy_type": "object", "metadata": null},
+            ],
+            "creator": {"library": "jif-bench", "version": env!("CARGO_PKG_VERSION")},
+            "pandas_version": "2.2.0",
+        });
         let schema = Schema::new(vec![
             Field::new("task_index", DataType::Int64, false),
-            Field::new("task", DataType::Utf8, false),
-        ]);
+            Field::new(TASK_INDEX_COLUMN, DataType::Utf8, false),
+        ])
+        .with_metadata(std::collections::HashMap::from([("pandas".to_owned(), pandas.to_string())]));
         let columns: Vec<ArrayRef> = vec![
             Arc::new(Int64Array::from((0..tasks.len() as i64).collect::<Vec<_>>())),
             Arc::new(StringArray::from(tasks.clone())),
