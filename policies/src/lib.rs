@@ -24,6 +24,7 @@ pub mod losses;
 pub mod optim;
 pub mod params;
 pub mod policy;
+pub mod pretrain;
 pub mod rng;
 pub mod tcl;
 pub mod unet;

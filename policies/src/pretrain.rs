@@ -1,0 +1,214 @@
+//! Encoder pre-training on action-free demonstrations (JIF or TCL): the training loop, with
+//! checkpoints that resume bit for bit, a per-step loss log, and the trained encoder saved.
+
+use crate::checkpoint::{self, TrainingState};
+use crate::encoder::{EncoderConfig, EncoderInput, ViTacT};
+use crate::jif::{Jif, JifConfig};
+use crate::optim::{AdamW, AdamWConfig, cosine_lr};
+use crate::params::Params;
+use crate::rng::Rng;
+use crate::tcl::{TclBatch, TclConfig, TclModel};
+use crate::{PolicyError, Result};
+use candle_core::Device;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Which pre-training objective.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Joint inverse and forward dynamics (the paper's method).
+    Jif,
+    /// Time-contrastive learning (the R3M-style baseline).
+    Tcl,
+}
+
+/// Everything that decides a pre-training run; saved beside its outputs and checked on resume.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PretrainConfig {
+    pub method: Method,
+    /// The JIF settings; TCL uses its encoder only.
+    pub jif: JifConfig,
+    pub steps: u64,
+    pub batch_size: usize,
+    pub optimizer: AdamWConfig,
+    pub warmup_steps: u64,
+    pub seed: u64,
+    /// Steps between checkpoints.
+    pub checkpoint_every: u64,
+}
+
+impl PretrainConfig {
+    pub fn new(method: Method, encoder: EncoderConfig) -> Self {
+        Self {
+            method,
+            jif: JifConfig { encoder, ..JifConfig::default() },
+            steps: 2000,
+            batch_size: 32,
+            optimizer: AdamWConfig { lr: 3e-4, ..AdamWConfig::default() },
+            warmup_steps: 100,
+            seed: 0,
+            checkpoint_every: 200,
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        self.jif.validate()?;
+        if self.steps == 0 || self.batch_size < 2 || self.checkpoint_every == 0 {
+            return Err(PolicyError::Config(
+                "steps and checkpoint_every must be positive and batch_size at least 2".into(),
+            ));
+        }
+        if !(self.optimizer.lr > 0.0 && self.optimizer.lr.is_finite()) {
+            return Err(PolicyError::Config(format!("learning rate {} must be positive", self.optimizer.lr)));
+        }
+        Ok(())
+    }
+}
+
+/// Where training batches come from.
+pub trait PretrainData {
+    /// Observations o_t and o_{t+offset} of `batch` random frames.
+    fn pair_batch(&self, batch: usize, offset: usize, rng: &mut Rng) -> Result<(EncoderInput, EncoderInput)>;
+    /// Frames i < j < k of one demonstration and a frame of another, `batch` times.
+    fn triplet_batch(&self, batch: usize, rng: &mut Rng) -> Result<TclBatch>;
+}
+
+/// One row of `losses.csv`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossRow {
+    pub step: u64,
+    pub loss: f64,
+    pub lr: f64,
+    pub grad_norm: f64,
+}
+
+enum Learner {
+    Jif(Box<Jif>),
+    Tcl { params: Params, model: TclModel },
+}
+
+impl Learner {
+    fn params(&self) -> &Params {
+        match self {
+            Learner::Jif(jif) => &jif.student_params,
+            Learner::Tcl { params, .. } => params,
+        }
+    }
+}
+
+/// Pre-trains an encoder into `out`: `config.json`, `losses.csv`, `checkpoint.safetensors`
+/// (resumed from when it is there and the config matches) and, at the end, `encoder.safetensors`
+/// (the teacher's encoder for JIF, the encoder for TCL). `on_step` sees every logged row.
+pub fn pretrain(
+    config: &PretrainConfig,
+    data: &dyn PretrainData,
+    out: &Path,
+    mut on_step: impl FnMut(&LossRow),
+) -> Result<()> {
+    config.validate()?;
+    let device = Device::Cpu;
+    let write_err = |path: &Path| {
+        let path = path.to_owned();
+        move |source| PolicyError::Write { path, source }
+    };
+    std::fs::create_dir_all(out).map_err(write_err(out))?;
+    let learner = match config.method {
+        Method::Jif => Learner::Jif(Box::new(Jif::new(config.jif.clone(), config.seed, &device)?)),
+        Method::Tcl => {
+            let params = Params::new(config.seed, &device);
+            let model = TclModel::new(&TclConfig { encoder: config.jif.encoder.clone() }, params.var_builder())?;
+            Learner::Tcl { params, model }
+        }
+    };
+    let mut optimizer = AdamW::new(learner.params().clone(), config.optimizer);
+    let mut rng = Rng::new(config.seed).fork(1);
+    let ckpt_path = out.join("checkpoint.safetensors");
+    let log_path = out.join("losses.csv");
+    let mut rows: Vec<String> = Vec::new();
+    if ckpt_path.exists() {
+        let ckpt = checkpoint::load(&ckpt_path, &device)?;
+        ckpt.check_config(config)?;
+        learner.params().load_tensors(ckpt.group("model")?)?;
+        if let Learner::Jif(jif) = &learner {
+            jif.teacher_params.load_tensors(ckpt.group("teacher")?)?;
+        }
+        optimizer.load_state(ckpt.state.step, &ckpt.optional_group("optim"))?;
+        rng = Rng::from_state(ckpt.state.rng);
+        // Keep the log rows up to the checkpoint: later ones are redone.
+        let log = std::fs::read_to_string(&log_path).unwrap_or_default();
+        rows = log
+            .lines()
+            .skip(1)
+            .filter(|l| l.split(',').next().and_then(|s| s.parse::<u64>().ok()).is_some_and(|s| s <= ckpt.state.step))
+            .map(str::to_owned)
+            .collect();
+    }
+    let config_json = serde_json::to_vec_pretty(config).map_err(|e| PolicyError::Config(e.to_string()))?;
+    checkpoint::write_atomically(&out.join("config.json"), &config_json)?;
+    let save = |optimizer: &AdamW, rng: &Rng, rows: &[String]| -> Result<()> {
+        let state = TrainingState { step: optimizer.step_count(), rng: rng.state() };
+        let model = learner.params().tensors()?;
+        let optim = optimizer.state_tensors();
+        let mut groups = vec![("model", &model), ("optim", &optim)];
+        let teacher = match &learner {
+            Learner::Jif(jif) => Some(jif.teacher_params.tensors()?),
+            Learner::Tcl { .. } => None,
+        };
+        if let Some(teacher) = &teacher {
+            groups.push(("teacher", teacher));
+        }
+        checkpoint::save(&ckpt_path, config, &state, &groups)?;
+        let mut csv = String::from("step,loss,lr,grad_norm\n");
+        for row in rows {
+            csv.push_str(row);
+            csv.push('\n');
+        }
+        checkpoint::write_atomically(&log_path, csv.as_bytes())
+    };
+    while optimizer.step_count() < config.steps {
+        let step = optimizer.step_count();
+        let lr = cosine_lr(config.optimizer.lr, step, config.steps, config.warmup_steps);
+        optimizer.set_lr(lr);
+        let loss = match &learner {
+            Learner::Jif(jif) => {
+                let (now, later) = data.pair_batch(config.batch_size, config.jif.frame_offset, &mut rng)?;
+                jif.student.loss(&config.jif, &jif.teacher, &now, &later, &mut rng)?.total
+            }
+            Learner::Tcl { model, .. } => model.loss(&data.triplet_batch(config.batch_size, &mut rng)?)?,
+        };
+        let value = f64::from(loss.to_scalar::<f32>()?);
+        if !value.is_finite() {
+            // The last checkpoint on disk is the last good state.
+            return Err(PolicyError::NonFinite { step, what: "the loss".into() });
+        }
+        let stats = optimizer.step(&loss.backward()?)?;
+        if let Learner::Jif(jif) = &learner {
+            jif.update_teacher(optimizer.step_count(), config.steps)?;
+        }
+        let row = LossRow { step: optimizer.step_count(), loss: value, lr, grad_norm: stats.grad_norm };
+        rows.push(format!("{},{},{},{}", row.step, row.loss, row.lr, row.grad_norm));
+        on_step(&row);
+        if row.step % config.checkpoint_every == 0 || row.step == config.steps {
+            save(&optimizer, &rng, &rows)?;
+        }
+    }
+    let encoder = match &learner {
+        Learner::Jif(jif) => jif.teacher_params.tensors()?,
+        Learner::Tcl { params, .. } => {
+            params.tensors()?.into_iter().filter(|(k, _)| k.starts_with("encoder.")).collect()
+        }
+    };
+    let state = TrainingState { step: optimizer.step_count(), rng: rng.state() };
+    checkpoint::save(&out.join("encoder.safetensors"), &config.jif.encoder, &state, &[("encoder", &encoder)])
+}
+
+/// Loads an encoder saved by [`pretrain`].
+pub fn load_encoder(path: &Path, device: &Device) -> Result<(EncoderConfig, ViTacT, Params)> {
+    let ckpt = checkpoint::load(path, device)?;
+    let config: EncoderConfig = ckpt.config()?;
+    let params = Params::new(0, device);
+    let encoder = ViTacT::new(&config, params.var_builder().pp("encoder"))?;
+    params.load_tensors(ckpt.group("encoder")?)?;
+    Ok((config, encoder, params))
+}
