@@ -85,7 +85,7 @@ pub struct LossRow {
 
 enum Learner {
     Jif(Box<Jif>),
-    Tcl { params: Params, model: TclModel },
+    Tcl { params: Params, model: Box<TclModel> },
 }
 
 impl Learner {
@@ -118,7 +118,7 @@ pub fn pretrain(
         Method::Tcl => {
             let params = Params::new(config.seed, &device);
             let model = TclModel::new(&TclConfig { encoder: config.jif.encoder.clone() }, params.var_builder())?;
-            Learner::Tcl { params, model }
+            Learner::Tcl { params, model: Box::new(model) }
         }
     };
     let mut optimizer = AdamW::new(learner.params().clone(), config.optimizer);
@@ -189,7 +189,7 @@ pub fn pretrain(
         let row = LossRow { step: optimizer.step_count(), loss: value, lr, grad_norm: stats.grad_norm };
         rows.push(format!("{},{},{},{}", row.step, row.loss, row.lr, row.grad_norm));
         on_step(&row);
-        if row.step % config.checkpoint_every == 0 || row.step == config.steps {
+        if row.step.is_multiple_of(config.checkpoint_every) || row.step == config.steps {
             save(&optimizer, &rng, &rows)?;
         }
     }
