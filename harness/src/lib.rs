@@ -1,6 +1,7 @@
 //! The JIF bench command line as a library, so that end-to-end tests drive exactly what users run.
 
 mod demos;
+mod pretrain;
 mod scene;
 
 use clap::{Parser, Subcommand};
@@ -23,6 +24,8 @@ enum Command {
     Scene(scene::SceneArgs),
     /// Synthesise a demonstration dataset (LeRobot v3), or check one.
     Demos(demos::DemosArgs),
+    /// Pre-train the visuo-tactile encoder on demonstrations (JIF or TCL).
+    Pretrain(pretrain::PretrainArgs),
 }
 
 /// Parses `args` (the program name first) and runs the command.
@@ -35,5 +38,6 @@ where
     match cli.command {
         Command::Scene(args) => scene::run(args),
         Command::Demos(args) => demos::run(args),
+        Command::Pretrain(args) => pretrain::run(args),
     }
 }
