@@ -100,15 +100,18 @@ pub fn run(args: DemosArgs) -> Result<()> {
         let kept_before = writer.episodes_done().saturating_sub(k * args.per_object).min(args.per_object);
         let first_attempt = writer.last_attempt(object).map_or(0, |a| a + 1);
         let needed = args.per_object - kept_before;
-        let tried = generate(
-            &sim_config,
-            args.task,
+        let job = Job {
+            config: &sim_config,
+            task: args.task,
             object,
             style,
-            args.seed,
-            first_attempt,
+            base_seed: args.seed,
+            first: first_attempt,
             needed,
             threads,
+        };
+        let tried = generate(
+            &job,
             |episode, attempt| {
                 writer.push(to_recording(&episode), attempt)?;
                 bar.inc(1);
@@ -124,28 +127,34 @@ pub fn run(args: DemosArgs) -> Result<()> {
     check(&out, None, 0)
 }
 
-/// Runs attempts `first..` of `object` on `threads` workers until `needed` successes were handed
-/// to `keep`, in attempt order, whatever the thread count. Returns the number of the attempt after
-/// the last one kept (the attempts made, counting those before a resume).
-#[allow(clippy::too_many_arguments)]
-fn generate(
-    config: &SimConfig,
+/// The demos of one object still to make.
+struct Job<'a> {
+    config: &'a SimConfig,
     task: Task,
     object: Object,
     style: DemoStyle,
     base_seed: u64,
+    /// The first attempt index to run (after a resume, the one after the last recorded).
     first: u64,
+    /// Successful episodes still needed.
     needed: usize,
     threads: usize,
-    mut keep: impl FnMut(DemoEpisode, u64) -> Result<()>,
-    bar: &ProgressBar,
-) -> Result<u64> {
+}
+
+/// A worker's result: the attempt index and its episode.
+type Attempt = (u64, Result<DemoEpisode, sim::SimError>);
+
+/// Runs attempts `first..` of the job's object on its worker threads until `needed` successes
+/// were handed to `keep`, in attempt order, whatever the thread count. Returns the number of the
+/// attempt after the last one kept (the attempts made, counting those before a resume).
+fn generate(job: &Job, mut keep: impl FnMut(DemoEpisode, u64) -> Result<()>, bar: &ProgressBar) -> Result<u64> {
+    let Job { config, task, object, style, base_seed, first, needed, threads } = *job;
     if needed == 0 {
         return Ok(first);
     }
     let next = Arc::new(AtomicU64::new(first));
     let stop = Arc::new(AtomicU64::new(u64::MAX));
-    let (send, receive) = mpsc::sync_channel::<(u64, Result<DemoEpisode, sim::SimError>)>(threads * 4);
+    let (send, receive) = mpsc::sync_channel::<Attempt>(threads * 4);
     std::thread::scope(|scope| -> Result<u64> {
         for _ in 0..threads {
             let (next, stop, send) = (next.clone(), stop.clone(), send.clone());
@@ -167,51 +176,47 @@ fn generate(
             });
         }
         drop(send);
-        let outcome = collect(&receive, first, needed, &stop, &mut keep, object, style, bar);
+        let outcome = collect(job, &receive, &stop, &mut keep, bar);
         // Unblock workers waiting to send results nobody will read, so that the scope can end.
         drop(receive);
         outcome
     })
 }
 
-/// Takes the workers' results in attempt order, keeping successes until `needed` were kept.
-#[allow(clippy::too_many_arguments)]
+/// Takes the workers' results in attempt order, keeping successes until `needed` were kept, then
+/// tells the workers to stop.
 fn collect(
-    receive: &mpsc::Receiver<(u64, Result<DemoEpisode, sim::SimError>)>,
-    first: u64,
-    needed: usize,
+    job: &Job,
+    receive: &mpsc::Receiver<Attempt>,
     stop: &AtomicU64,
     keep: &mut impl FnMut(DemoEpisode, u64) -> Result<()>,
-    object: Object,
-    style: DemoStyle,
     bar: &ProgressBar,
 ) -> Result<u64> {
-    {
-        // Results arrive out of order; keep them in attempt order.
-        let mut waiting: BTreeMap<u64, DemoEpisode> = BTreeMap::new();
-        let mut cursor = first;
-        let mut kept = 0;
-        let mut failed = 0u64;
-        for (attempt, result) in receive.iter() {
-            let episode = result.with_context(|| format!("{style} demo of the {object}, attempt {attempt}"))?;
-            waiting.insert(attempt, episode);
-            while let Some(episode) = waiting.remove(&cursor) {
-                cursor += 1;
-                if episode.outcome == Outcome::Success {
-                    keep(episode, cursor - 1)?;
-                    kept += 1;
-                    if kept == needed {
-                        stop.store(0, Ordering::SeqCst);
-                        return Ok(cursor);
-                    }
-                } else {
-                    failed += 1;
-                    bar.set_message(format!("{object}: {failed} failed attempts"));
+    let Job { object, style, first, needed, .. } = *job;
+    // Results arrive out of order; keep them in attempt order.
+    let mut waiting: BTreeMap<u64, DemoEpisode> = BTreeMap::new();
+    let mut cursor = first;
+    let mut kept = 0;
+    let mut failed = 0u64;
+    for (attempt, result) in receive.iter() {
+        let episode = result.with_context(|| format!("{style} demo of the {object}, attempt {attempt}"))?;
+        waiting.insert(attempt, episode);
+        while let Some(episode) = waiting.remove(&cursor) {
+            cursor += 1;
+            if episode.outcome == Outcome::Success {
+                keep(episode, cursor - 1)?;
+                kept += 1;
+                if kept == needed {
+                    stop.store(0, Ordering::SeqCst);
+                    return Ok(cursor);
                 }
+            } else {
+                failed += 1;
+                bar.set_message(format!("{object}: {failed} failed attempts"));
             }
         }
-        bail!("the workers stopped before {needed} {object} demos were made")
     }
+    bail!("the workers stopped before {needed} {object} demos were made")
 }
 
 fn to_image(image: &RgbImage) -> Image {

@@ -188,7 +188,8 @@ pub fn run(args: PretrainArgs) -> Result<()> {
     config.steps = args.steps;
     config.batch_size = args.batch;
     config.optimizer.lr = args.lr;
-    config.seed = policies_seed(args.seed);
+    // Training seeds live in their own domain, apart from demonstration and evaluation seeds.
+    config.seed = scenarios::run_seed(scenarios::SeedDomain::Train, args.seed);
     config.checkpoint_every = args.checkpoint_every;
     config.validate()?;
     let frames = Frames::load(&dataset)?;
@@ -204,9 +205,4 @@ pub fn run(args: PretrainArgs) -> Result<()> {
     bar.finish();
     println!("wrote {}: encoder.safetensors, checkpoint.safetensors, losses.csv, config.json", args.out.display());
     Ok(())
-}
-
-/// Training seeds live in their own domain, apart from demonstration and evaluation seeds.
-fn policies_seed(seed: u64) -> u64 {
-    scenarios::episode_seed(scenarios::SeedDomain::Train, seed, scenarios::Object::Eggplant, 0)
 }

@@ -49,7 +49,7 @@ mod spec;
 mod success;
 
 pub use names::{DemoStyle, Embodiment, NameError, Object, Phase, Task};
-pub use seeds::{SeedDomain, episode_seed, seed_domain};
+pub use seeds::{SeedDomain, episode_seed, run_seed, seed_domain};
 pub use spec::{Action, ActionError, ActionSpec, CONTROL_HZ, CameraName, TactileLayout};
 pub use success::{
     FailureReason, GraspCriterion, Outcome, PegCriterion, SuccessCriterion, SuccessTracker, TaskMeasurement,

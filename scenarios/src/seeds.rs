@@ -31,6 +31,11 @@ pub fn episode_seed(domain: SeedDomain, base: u64, object: Object, index: u64) -
     ((domain as u64) << 62) | (mixed >> 2)
 }
 
+/// A seed for a whole run in `domain` (training a network, say), from the user's `base` seed.
+pub fn run_seed(domain: SeedDomain, base: u64) -> u64 {
+    ((domain as u64) << 62) | (splitmix64(splitmix64(base) ^ 0x0005_EED0_FA11) >> 2)
+}
+
 /// The domain a seed was drawn from, if any.
 pub fn seed_domain(seed: u64) -> Option<SeedDomain> {
     match seed >> 62 {
