@@ -47,6 +47,23 @@ impl DatasetSpec {
         }
     }
 
+    /// The dataset's task strings, indexed by `task_index`: one per object for grasping, one for
+    /// peg-in-hole.
+    pub fn tasks(&self) -> Vec<String> {
+        match self.task {
+            Task::Grasp => self.objects.iter().map(|o| self.task_text(*o)).collect(),
+            Task::Peg => vec![self.task_text(Object::Peg)],
+        }
+    }
+
+    /// The `task_index` of an episode of `object`.
+    pub fn task_index(&self, object: Object) -> usize {
+        match self.task {
+            Task::Grasp => self.objects.iter().position(|o| *o == object).unwrap_or(0),
+            Task::Peg => 0,
+        }
+    }
+
     pub fn camera_key(camera: &str) -> String {
         format!("observation.images.{camera}")
     }

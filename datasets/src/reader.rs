@@ -111,11 +111,7 @@ impl Dataset {
                         format!("episode {} has inconsistent bounds", index.value(row)),
                     ));
                 }
-                let task_index = if spec.task == scenarios::Task::Peg {
-                    0
-                } else {
-                    spec.objects.iter().position(|o| *o == object).unwrap_or(0)
-                };
+                let task_index = spec.task_index(object);
                 episodes.push(EpisodeInfo {
                     index: index.value(row) as usize,
                     object,

@@ -230,8 +230,7 @@ impl DatasetWriter {
         let mut metas = Vec::new();
         for (recording, attempt) in std::mem::take(&mut self.pending) {
             let episode = self.progress.episodes.len() + metas.len();
-            let task = spec.objects.iter().position(|o| *o == recording.object).unwrap_or(0);
-            let task = if spec.task == scenarios::Task::Peg { 0 } else { task };
+            let task = spec.task_index(recording.object);
             for (f, frame) in recording.frames.iter().enumerate() {
                 for (c, image) in frame.images.iter().enumerate() {
                     columns[c].push(encode_png(image));
@@ -323,11 +322,7 @@ impl DatasetWriter {
         }
         let dir = self.dir.clone();
         // Tasks.
-        let tasks: Vec<String> = if spec.task == scenarios::Task::Peg {
-            vec![spec.task_text(scenarios::Object::Peg)]
-        } else {
-            spec.objects.iter().map(|o| spec.task_text(*o)).collect()
-        };
+        let tasks = spec.tasks();
         let tasks_path = dir.join("meta/tasks.parquet");
         // LeRobot reads this table with pandas and looks tasks up by the frame's index: the task
         // strings are the DataFrame's index, which pandas marks in the `pandas` schema metadata.
