@@ -37,17 +37,9 @@ pub(crate) fn episodes_file(dir: &Path) -> PathBuf {
 /// The column pandas names an unnamed DataFrame index.
 const TASK_INDEX_COLUMN: &str = "__index_level_0__";
 
-/// Writes `bytes` to `path` through a synced temporary file and a rename.
+/// Writes `bytes` to `path` atomically ([`scenarios::write_atomically`]).
 pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write;
-    if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent).map_err(DatasetError::io(parent))?;
-    }
-    let partial = path.with_extension("partial");
-    let mut file = std::fs::File::create(&partial).map_err(DatasetError::io(&partial))?;
-    file.write_all(bytes).map_err(DatasetError::io(&partial))?;
-    file.sync_all().map_err(DatasetError::io(&partial))?;
-    std::fs::rename(&partial, path).map_err(DatasetError::io(path))
+    scenarios::write_atomically(path, bytes).map_err(DatasetError::io(path))
 }
 
 /// Hugging Face `datasets`' image struct: PNG bytes and an (unused) path.

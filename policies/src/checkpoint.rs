@@ -9,7 +9,6 @@ use candle_core::{Device, Tensor};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Written into every checkpoint, so that other safetensors files are recognised as such.
@@ -60,17 +59,9 @@ pub fn save<C: Serialize>(
     write_atomically(path, &bytes)
 }
 
-/// Writes `bytes` to `path` through a synced temporary file and a rename.
+/// Writes `bytes` to `path` atomically ([`scenarios::write_atomically`]).
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let write_err = |source| PolicyError::Write { path: path.to_owned(), source };
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(write_err)?;
-    }
-    let partial = path.with_extension("partial");
-    let mut file = std::fs::File::create(&partial).map_err(write_err)?;
-    file.write_all(bytes).map_err(write_err)?;
-    file.sync_all().map_err(write_err)?;
-    std::fs::rename(&partial, path).map_err(write_err)
+    scenarios::write_atomically(path, bytes).map_err(|source| PolicyError::Write { path: path.to_owned(), source })
 }
 
 /// Reads a checkpoint, refusing files that are missing, truncated, corrupt or not ours.

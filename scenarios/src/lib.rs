@@ -43,11 +43,13 @@ macro_rules! named_enum {
     };
 }
 
+mod files;
 pub(crate) mod names;
 mod seeds;
 mod spec;
 mod success;
 
+pub use files::write_atomically;
 pub use names::{DemoStyle, Embodiment, NameError, Object, Phase, Task};
 pub use seeds::{SeedDomain, episode_seed, run_seed, seed_domain};
 pub use spec::{Action, ActionError, ActionSpec, CONTROL_HZ, CameraName, TactileLayout};

@@ -1,5 +1,4 @@
 use crate::SimError;
-use std::io::Write;
 use std::path::Path;
 
 /// An RGB image, 8 bits per channel, rows top to bottom.
@@ -33,12 +32,8 @@ impl RgbImage {
 
     /// Writes the image as a PNG file, atomically (a temporary file, then a rename).
     pub fn save_png(&self, path: &Path) -> Result<(), SimError> {
-        let write_err = |source| SimError::Write { path: path.to_owned(), source };
-        let partial = path.with_extension("png.partial");
-        let mut file = std::fs::File::create(&partial).map_err(write_err)?;
-        file.write_all(&self.to_png()).map_err(write_err)?;
-        file.sync_all().map_err(write_err)?;
-        std::fs::rename(&partial, path).map_err(write_err)
+        scenarios::write_atomically(path, &self.to_png())
+            .map_err(|source| SimError::Write { path: path.to_owned(), source })
     }
 
     /// The image enlarged `factor` times by repeating pixels, for people to look at.
