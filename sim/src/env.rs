@@ -242,20 +242,28 @@ impl Env {
         &self.config
     }
 
+    fn current(&self) -> Result<&Episode, SimError> {
+        self.episode.as_ref().ok_or(SimError::NotReset)
+    }
+
+    fn current_mut(&mut self) -> Result<&mut Episode, SimError> {
+        self.episode.as_mut().ok_or(SimError::NotReset)
+    }
+
     /// Physics substeps per control step.
     pub fn substeps(&self) -> Result<usize, SimError> {
-        let episode = self.episode.as_ref().ok_or(SimError::NotReset)?;
+        let episode = self.current()?;
         Ok(substeps_of(episode.data.model()))
     }
 
     /// The MuJoCo model of the current scene.
     pub fn model(&self) -> Result<&MjModel, SimError> {
-        Ok(self.episode.as_ref().ok_or(SimError::NotReset)?.data.model())
+        Ok(self.current()?.data.model())
     }
 
     /// The MuJoCo data of the current episode, read-only.
     pub fn data(&self) -> Result<&MjData<Arc<MjModel>>, SimError> {
-        Ok(&self.episode.as_ref().ok_or(SimError::NotReset)?.data)
+        Ok(&self.current()?.data)
     }
 
     fn scene(&mut self, key: SceneKey) -> Result<(Arc<MjModel>, Arc<SceneIds>), SimError> {
@@ -311,8 +319,8 @@ impl Env {
         ];
 
         let q = ids.object_qpos;
-        let [w, x, y, z] = yaw_quat(object_yaw);
-        data.qpos_mut()[q..q + 7].copy_from_slice(&[object_xy[0], object_xy[1], ids.object_spawn_z, w, x, y, z]);
+        data.qpos_mut()[q..q + 7]
+            .copy_from_slice(&free_pose([object_xy[0], object_xy[1], ids.object_spawn_z], object_yaw));
         for (axis, &adr) in ids.base_qpos.iter().enumerate() {
             data.qpos_mut()[adr] = target[axis];
         }
@@ -354,7 +362,7 @@ impl Env {
     pub fn step(&mut self, action: &Action) -> Result<(Observation, StepInfo), SimError> {
         action.check_finite()?;
         let action = self.config.action.clamp(*action);
-        let episode = self.episode.as_mut().ok_or(SimError::NotReset)?;
+        let episode = self.current_mut()?;
         if let Outcome::Failure(_) | Outcome::Success = episode.tracker.outcome() {
             return Err(SimError::EpisodeOver(format!("{:?}", episode.tracker.outcome())));
         }
@@ -391,10 +399,9 @@ impl Env {
     /// Places the object at `position` (its body frame, metres) with `yaw` (radians), at rest.
     /// For scripted set-ups and for tests that need the object somewhere particular.
     pub fn set_object_pose(&mut self, position: [f64; 3], yaw: f64) -> Result<(), SimError> {
-        let episode = self.episode.as_mut().ok_or(SimError::NotReset)?;
+        let episode = self.current_mut()?;
         let q = episode.ids.object_qpos;
-        let [w, x, y, z] = yaw_quat(yaw);
-        episode.data.qpos_mut()[q..q + 7].copy_from_slice(&[position[0], position[1], position[2], w, x, y, z]);
+        episode.data.qpos_mut()[q..q + 7].copy_from_slice(&free_pose(position, yaw));
         let dof = episode.data.model().jnt_dofadr()
             [episode.data.model().body_jntadr()[episode.ids.object_body] as usize] as usize;
         episode.data.qvel_mut()[dof..dof + 6].fill(0.0);
@@ -404,16 +411,14 @@ impl Env {
 
     /// The object's centre of mass (metres) and yaw (radians) in the world frame.
     pub fn object_pose(&self) -> Result<([f64; 3], f64), SimError> {
-        let episode = self.episode.as_ref().ok_or(SimError::NotReset)?;
-        let q = episode.ids.object_qpos;
-        let qpos = &episode.data.qpos()[q..q + 7];
-        let yaw = quat_yaw([qpos[3], qpos[4], qpos[5], qpos[6]]);
+        let episode = self.current()?;
+        let (_, yaw) = self.object_frame()?;
         Ok((episode.data.xipos()[episode.ids.object_body], yaw))
     }
 
     /// The object's body frame: its origin (metres) and yaw (radians) in the world frame.
     pub fn object_frame(&self) -> Result<([f64; 3], f64), SimError> {
-        let episode = self.episode.as_ref().ok_or(SimError::NotReset)?;
+        let episode = self.current()?;
         let q = episode.ids.object_qpos;
         let qpos = &episode.data.qpos()[q..q + 7];
         Ok(([qpos[0], qpos[1], qpos[2]], quat_yaw([qpos[3], qpos[4], qpos[5], qpos[6]])))
@@ -421,7 +426,7 @@ impl Env {
 
     /// The object's collision geometry in its body frame, for grasp planning.
     pub fn object_geometry(&self) -> Result<crate::grasp::ObjectGeometry, SimError> {
-        let episode = self.episode.as_ref().ok_or(SimError::NotReset)?;
+        let episode = self.current()?;
         crate::grasp::ObjectGeometry::from_model(
             episode.data.model(),
             episode.ids.object_body,
@@ -432,13 +437,13 @@ impl Env {
     /// The peg-in-hole fixture: the hole's centre on the table (metres), its half width and the
     /// height of the fixture's top. None outside the peg task.
     pub fn fixture(&self) -> Result<Option<([f64; 3], f64, f64)>, SimError> {
-        let episode = self.episode.as_ref().ok_or(SimError::NotReset)?;
+        let episode = self.current()?;
         Ok(episode.ids.fixture.map(|f| (episode.data.mocap_pos()[f.mocap], f.hole_half_width, f.top_z)))
     }
 
     /// The end-effector target `[x, y, z, yaw]` that the base servos track (metres, radians).
     pub fn ee_target(&self) -> Result<[f64; 4], SimError> {
-        Ok(self.episode.as_ref().ok_or(SimError::NotReset)?.target)
+        Ok(self.current()?.target)
     }
 
     /// The current episode's scene and seed.
@@ -453,7 +458,7 @@ impl Env {
         } else {
             Vec::new()
         };
-        let episode = self.episode.as_ref().ok_or(SimError::NotReset)?;
+        let episode = self.current()?;
         Ok(Observation { images, tactile: episode.tactile(&self.config.tactile), proprio: episode.proprio() })
     }
 
@@ -464,6 +469,7 @@ impl Env {
                 "image size {width}x{height} is outside 1..={MAX_IMAGE_SIZE} pixels"
             )));
         }
+        // The field itself, not `current_mut`: the renderers are borrowed beside it.
         let episode = self.episode.as_mut().ok_or(SimError::NotReset)?;
         let index = match self.renderers.iter().position(|r| r.size() == (width, height)) {
             Some(index) => index,
@@ -551,9 +557,11 @@ fn is_unstable(data: &MjData<Arc<MjModel>>) -> bool {
     flagged || !data.qpos().iter().chain(data.qvel()).all(|v| v.is_finite())
 }
 
-/// Unit quaternion `[w, x, y, z]` of a rotation by `yaw` about z.
-fn yaw_quat(yaw: f64) -> [f64; 4] {
-    [(yaw / 2.0).cos(), 0.0, 0.0, (yaw / 2.0).sin()]
+/// Free-joint coordinates `[x, y, z, qw, qx, qy, qz]` of a body at `position`, turned by `yaw`
+/// about z.
+fn free_pose(position: [f64; 3], yaw: f64) -> [f64; 7] {
+    let [x, y, z] = position;
+    [x, y, z, (yaw / 2.0).cos(), 0.0, 0.0, (yaw / 2.0).sin()]
 }
 
 /// Rotation about z of a quaternion `[w, x, y, z]`.
