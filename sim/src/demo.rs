@@ -325,8 +325,7 @@ impl Demonstrator<'_> {
         above.xyz_yaw[3] -= misalignment;
         above.xyz_yaw[0] = hole[0] + error[0] - hold[0];
         above.xyz_yaw[1] = hole[1] + error[1] - hold[1];
-        // The peg's bottom 5 mm above the fixture's top.
-        above.xyz_yaw[2] = top_z + 0.005 + PEG_HALF + hold[2];
+        above.xyz_yaw[2] = top_z + APPROACH_CLEARANCE + PEG_HALF + hold[2];
         if self.move_to(above, Phase::Transport)? {
             return Ok(());
         }
@@ -358,7 +357,7 @@ impl Demonstrator<'_> {
             let mut start = above;
             start.xyz_yaw[0] += offset[0];
             start.xyz_yaw[1] += offset[1];
-            start.xyz_yaw[2] -= 0.005 - HOVER;
+            start.xyz_yaw[2] -= APPROACH_CLEARANCE - HOVER;
             start.gripper = INSERTION_GRIP;
             // A short hop to the next probe: straight there, without the reach's flourishes.
             for _ in 0..2 {
@@ -408,6 +407,8 @@ const WIGGLE_STEPS: usize = 8;
 
 /// Spacing of the search probes around the first guess, metres.
 const PROBE_SPACING: f64 = 0.002;
+/// Height of the peg's bottom above the fixture's top when it arrives over the hole, metres.
+const APPROACH_CLEARANCE: f64 = 0.005;
 /// Height of the peg's bottom above the fixture's top while hopping between probes, metres.
 const HOVER: f64 = 0.002;
 /// Gripper closure while inserting: a little lighter than the carrying grip, so that a peg
