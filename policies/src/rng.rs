@@ -81,9 +81,7 @@ impl Rng {
         std: f64,
         device: &Device,
     ) -> candle_core::Result<Tensor> {
-        let shape = shape.into();
-        let values: Vec<f32> = (0..shape.elem_count()).map(|_| (mean + std * self.normal()) as f32).collect();
-        Tensor::from_vec(values, shape, device)
+        self.tensor(shape, device, |rng| mean + std * rng.normal())
     }
 
     /// A tensor of independent U[lo, hi) values.
@@ -94,8 +92,18 @@ impl Rng {
         hi: f64,
         device: &Device,
     ) -> candle_core::Result<Tensor> {
+        self.tensor(shape, device, |rng| rng.uniform(lo, hi))
+    }
+
+    /// A tensor whose every entry is one `draw`, in row-major order.
+    fn tensor(
+        &mut self,
+        shape: impl Into<Shape>,
+        device: &Device,
+        mut draw: impl FnMut(&mut Self) -> f64,
+    ) -> candle_core::Result<Tensor> {
         let shape = shape.into();
-        let values: Vec<f32> = (0..shape.elem_count()).map(|_| self.uniform(lo, hi) as f32).collect();
+        let values: Vec<f32> = (0..shape.elem_count()).map(|_| draw(self) as f32).collect();
         Tensor::from_vec(values, shape, device)
     }
 
