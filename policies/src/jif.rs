@@ -157,9 +157,7 @@ impl Jif {
         let student = JifModel::new(&config, student_params.var_builder())?;
         let teacher_params = Params::new(seed, device);
         let teacher = ViTacT::new(&config.encoder, teacher_params.var_builder().pp("encoder"))?;
-        let student_encoder =
-            student_params.tensors()?.into_iter().filter(|(k, _)| k.starts_with("encoder.")).collect();
-        teacher_params.load_tensors(&student_encoder)?;
+        teacher_params.load_tensors(&student_params.tensors_with_prefix("encoder.")?)?;
         Ok(Self { config, student_params, teacher_params, student, teacher })
     }
 

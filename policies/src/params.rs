@@ -60,6 +60,12 @@ impl Params {
             .collect::<candle_core::Result<_>>()?)
     }
 
+    /// The current values of the variables whose names start with `prefix` (`"encoder."`, say),
+    /// by their full names.
+    pub fn tensors_with_prefix(&self, prefix: &str) -> Result<BTreeMap<String, Tensor>> {
+        Ok(self.tensors()?.into_iter().filter(|(k, _)| k.starts_with(prefix)).collect())
+    }
+
     /// Number of scalar parameters.
     pub fn count(&self) -> Result<usize> {
         Ok(self.lock()?.values().map(|v| v.elem_count()).sum())

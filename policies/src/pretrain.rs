@@ -195,9 +195,7 @@ pub fn pretrain(
     }
     let encoder = match &learner {
         Learner::Jif(jif) => jif.teacher_params.tensors()?,
-        Learner::Tcl { params, .. } => {
-            params.tensors()?.into_iter().filter(|(k, _)| k.starts_with("encoder.")).collect()
-        }
+        Learner::Tcl { params, .. } => params.tensors_with_prefix("encoder.")?,
     };
     let state = TrainingState { step: optimizer.step_count(), rng: rng.state() };
     checkpoint::save(&out.join("encoder.safetensors"), &config.jif.encoder, &state, &[("encoder", &encoder)])
