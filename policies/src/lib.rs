@@ -27,6 +27,8 @@ pub mod policy;
 pub mod pretrain;
 pub mod rng;
 pub mod tcl;
+pub mod train;
+mod training;
 pub mod unet;
 
 pub use error::PolicyError;

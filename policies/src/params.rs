@@ -92,6 +92,32 @@ impl Params {
         Ok(())
     }
 
+    /// Overwrites the variables named `prefix` + name with `tensors` (names relative to the
+    /// prefix), returning how many were loaded. A name with no such variable or a reshaped tensor
+    /// is an error naming it; with `require_all`, so is a variable under the prefix left out.
+    pub fn load_prefixed(&self, prefix: &str, tensors: &BTreeMap<String, Tensor>, require_all: bool) -> Result<usize> {
+        let vars = self.lock()?;
+        for (name, value) in tensors {
+            let full = format!("{prefix}{name}");
+            let var = vars.get(&full).ok_or_else(|| PolicyError::Config(format!("unexpected parameter `{name}`")))?;
+            if value.dims() != var.dims() {
+                return Err(PolicyError::Shape {
+                    name: "parameter",
+                    got: value.dims().to_vec(),
+                    expected: format!("{:?} for `{name}`", var.dims()),
+                });
+            }
+            var.set(&value.to_dtype(DType::F32)?.to_device(&self.device)?)?;
+        }
+        if require_all
+            && let Some(missing) =
+                vars.keys().filter_map(|k| k.strip_prefix(prefix)).find(|name| !tensors.contains_key(*name))
+        {
+            return Err(PolicyError::Config(format!("missing parameter `{missing}`")));
+        }
+        Ok(tensors.len())
+    }
+
     /// Copies every value of `other` (same architecture) into this store.
     pub fn copy_from(&self, other: &Params) -> Result<()> {
         self.load_tensors(&other.tensors()?)

@@ -8,6 +8,7 @@ use crate::optim::{AdamW, AdamWConfig, cosine_lr};
 use crate::params::Params;
 use crate::rng::Rng;
 use crate::tcl::{TclBatch, TclConfig, TclModel};
+use crate::training::{self, LossLog};
 use crate::{PolicyError, Result};
 use candle_core::Device;
 use serde::{Deserialize, Serialize};
@@ -108,11 +109,7 @@ pub fn pretrain(
 ) -> Result<()> {
     config.validate()?;
     let device = Device::Cpu;
-    let write_err = |path: &Path| {
-        let path = path.to_owned();
-        move |source| PolicyError::Write { path, source }
-    };
-    std::fs::create_dir_all(out).map_err(write_err(out))?;
+    training::create_out_dir(out)?;
     let learner = match config.method {
         Method::Jif => Learner::Jif(Box::new(Jif::new(config.jif.clone(), config.seed, &device)?)),
         Method::Tcl => {
@@ -124,8 +121,7 @@ pub fn pretrain(
     let mut optimizer = AdamW::new(learner.params().clone(), config.optimizer);
     let mut rng = Rng::new(config.seed).fork(1);
     let ckpt_path = out.join("checkpoint.safetensors");
-    let log_path = out.join("losses.csv");
-    let mut rows: Vec<String> = Vec::new();
+    let mut resumed_at = None;
     if ckpt_path.exists() {
         let ckpt = checkpoint::load(&ckpt_path, &device)?;
         ckpt.check_config(config)?;
@@ -135,18 +131,12 @@ pub fn pretrain(
         }
         optimizer.load_state(ckpt.state.step, &ckpt.optional_group("optim"))?;
         rng = Rng::from_state(ckpt.state.rng);
-        // Keep the log rows up to the checkpoint: later ones are redone.
-        let log = std::fs::read_to_string(&log_path).unwrap_or_default();
-        rows = log
-            .lines()
-            .skip(1)
-            .filter(|l| l.split(',').next().and_then(|s| s.parse::<u64>().ok()).is_some_and(|s| s <= ckpt.state.step))
-            .map(str::to_owned)
-            .collect();
+        resumed_at = Some(ckpt.state.step);
     }
+    let mut log = LossLog::open(out, "step,loss,lr,grad_norm", resumed_at);
     let config_json = serde_json::to_vec_pretty(config).map_err(|e| PolicyError::Config(e.to_string()))?;
     checkpoint::write_atomically(&out.join("config.json"), &config_json)?;
-    let save = |optimizer: &AdamW, rng: &Rng, rows: &[String]| -> Result<()> {
+    let save = |optimizer: &AdamW, rng: &Rng, log: &LossLog| -> Result<()> {
         let state = TrainingState { step: optimizer.step_count(), rng: rng.state() };
         let model = learner.params().tensors()?;
         let optim = optimizer.state_tensors();
@@ -159,12 +149,7 @@ pub fn pretrain(
             groups.push(("teacher", teacher));
         }
         checkpoint::save(&ckpt_path, config, &state, &groups)?;
-        let mut csv = String::from("step,loss,lr,grad_norm\n");
-        for row in rows {
-            csv.push_str(row);
-            csv.push('\n');
-        }
-        checkpoint::write_atomically(&log_path, csv.as_bytes())
+        log.save()
     };
     while optimizer.step_count() < config.steps {
         let step = optimizer.step_count();
@@ -177,20 +162,16 @@ pub fn pretrain(
             }
             Learner::Tcl { model, .. } => model.loss(&data.triplet_batch(config.batch_size, &mut rng)?)?,
         };
-        let value = f64::from(loss.to_scalar::<f32>()?);
-        if !value.is_finite() {
-            // The last checkpoint on disk is the last good state.
-            return Err(PolicyError::NonFinite { step, what: "the loss".into() });
-        }
+        let value = training::finite_loss(&loss, step)?;
         let stats = optimizer.step(&loss.backward()?)?;
         if let Learner::Jif(jif) = &learner {
             jif.update_teacher(optimizer.step_count(), config.steps)?;
         }
         let row = LossRow { step: optimizer.step_count(), loss: value, lr, grad_norm: stats.grad_norm };
-        rows.push(format!("{},{},{},{}", row.step, row.loss, row.lr, row.grad_norm));
+        log.push(format!("{},{},{},{}", row.step, row.loss, row.lr, row.grad_norm));
         on_step(&row);
         if row.step.is_multiple_of(config.checkpoint_every) || row.step == config.steps {
-            save(&optimizer, &rng, &rows)?;
+            save(&optimizer, &rng, &log)?;
         }
     }
     let encoder = match &learner {

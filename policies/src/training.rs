@@ -1,0 +1,58 @@
+//! Pieces shared by the pre-training and policy-training loops: the per-step loss log, which a
+//! resumed run truncates to its checkpoint, and the output folder.
+
+use crate::checkpoint::write_atomically;
+use crate::{PolicyError, Result};
+use std::path::{Path, PathBuf};
+
+/// `losses.csv`: a header and one row per optimiser step, rewritten with every checkpoint.
+#[derive(Debug)]
+pub(crate) struct LossLog {
+    path: PathBuf,
+    header: &'static str,
+    rows: Vec<String>,
+}
+
+impl LossLog {
+    /// A log at `out/losses.csv`. When `resumed_at` is a checkpoint's step, the rows of an existing
+    /// log up to that step are kept: later ones are redone.
+    pub fn open(out: &Path, header: &'static str, resumed_at: Option<u64>) -> Self {
+        let path = out.join("losses.csv");
+        let rows = match resumed_at {
+            Some(step) => std::fs::read_to_string(&path)
+                .unwrap_or_default()
+                .lines()
+                .skip(1)
+                .filter(|l| l.split(',').next().and_then(|s| s.parse::<u64>().ok()).is_some_and(|s| s <= step))
+                .map(str::to_owned)
+                .collect(),
+            None => Vec::new(),
+        };
+        Self { path, header, rows }
+    }
+
+    pub fn push(&mut self, row: String) {
+        self.rows.push(row);
+    }
+
+    pub fn save(&self) -> Result<()> {
+        let mut csv = format!("{}\n", self.header);
+        for row in &self.rows {
+            csv.push_str(row);
+            csv.push('\n');
+        }
+        write_atomically(&self.path, csv.as_bytes())
+    }
+}
+
+/// Creates the output folder.
+pub(crate) fn create_out_dir(out: &Path) -> Result<()> {
+    std::fs::create_dir_all(out).map_err(|source| PolicyError::Write { path: out.to_owned(), source })
+}
+
+/// A loss value, refused when it is not finite: the caller stops and the last checkpoint on disk
+/// stays the last good state.
+pub(crate) fn finite_loss(loss: &candle_core::Tensor, step: u64) -> Result<f64> {
+    let value = f64::from(loss.to_scalar::<f32>()?);
+    if value.is_finite() { Ok(value) } else { Err(PolicyError::NonFinite { step, what: "the loss".into() }) }
+}
