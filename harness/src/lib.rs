@@ -1,8 +1,11 @@
 //! The JIF bench command line as a library, so that end-to-end tests drive exactly what users run.
 
 mod demos;
+mod eval;
+mod frames;
 mod pretrain;
 mod scene;
+mod train;
 
 use clap::{Parser, Subcommand};
 use std::ffi::OsString;
@@ -26,6 +29,10 @@ enum Command {
     Demos(demos::DemosArgs),
     /// Pre-train the visuo-tactile encoder on demonstrations (JIF or TCL).
     Pretrain(pretrain::PretrainArgs),
+    /// Train a diffusion policy on robot demos (frozen or fine-tuned encoder, or the DP baseline).
+    Train(train::TrainArgs),
+    /// Run a trained policy in closed loop at held-out initial states.
+    Eval(eval::EvalArgs),
 }
 
 /// Parses `args` (the program name first) and runs the command.
@@ -39,5 +46,7 @@ where
         Command::Scene(args) => scene::run(args),
         Command::Demos(args) => demos::run(args),
         Command::Pretrain(args) => pretrain::run(args),
+        Command::Train(args) => train::run(args),
+        Command::Eval(args) => eval::run(args),
     }
 }

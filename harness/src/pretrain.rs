@@ -1,7 +1,7 @@
 //! `harness pretrain`: pre-train the ViTacT encoder on a demonstration dataset (JIF or TCL).
 
-use anyhow::{Context, Result, bail};
-use candle_core::{Device, Tensor};
+use crate::frames::Frames;
+use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
 use datasets::Dataset;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -9,6 +9,7 @@ use policies::encoder::{EncoderConfig, EncoderInput};
 use policies::pretrain::{Method, PretrainConfig, PretrainData, pretrain};
 use policies::rng::Rng;
 use policies::tcl::TclBatch;
+use policies::train::FrameSource;
 use std::path::PathBuf;
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -53,83 +54,6 @@ pub struct PretrainArgs {
     out: PathBuf,
 }
 
-/// Every frame of a dataset in memory: images as bytes, tactile readings normalised.
-struct Frames {
-    /// Per frame, the views' RGB bytes one after another (HWC each).
-    images: Vec<Vec<u8>>,
-    tactile: Vec<Vec<f32>>,
-    /// `(first frame, length)` per episode.
-    episodes: Vec<(usize, usize)>,
-    views: usize,
-    width: usize,
-    height: usize,
-    taxels: usize,
-}
-
-impl Frames {
-    fn load(dataset: &Dataset) -> Result<Self> {
-        let spec = dataset.spec();
-        let stats = dataset.stats().get("observation.tactile").context("the dataset has no tactile statistics")?;
-        let mut frames = Frames {
-            images: Vec::with_capacity(dataset.total_frames()),
-            tactile: Vec::with_capacity(dataset.total_frames()),
-            episodes: Vec::new(),
-            views: spec.cameras.len(),
-            width: spec.image_width,
-            height: spec.image_height,
-            taxels: spec.tactile_rows * spec.tactile_cols,
-        };
-        let bar = ProgressBar::new(dataset.episodes().len() as u64).with_message("loading episodes");
-        for episode in 0..dataset.episodes().len() {
-            let start = frames.images.len();
-            for frame in dataset.read_episode(episode)? {
-                frames.images.push(frame.images.iter().flat_map(|i| i.pixels.iter().copied()).collect());
-                let normalised = frame
-                    .tactile
-                    .iter()
-                    .enumerate()
-                    .map(|(i, &v)| ((f64::from(v) - stats.mean[i]) / (stats.std[i] + 1e-3)) as f32)
-                    .collect();
-                frames.tactile.push(normalised);
-            }
-            frames.episodes.push((start, frames.images.len() - start));
-            bar.inc(1);
-        }
-        bar.finish_and_clear();
-        Ok(frames)
-    }
-
-    /// The encoder input of the given global frame indices.
-    fn input(&self, indices: &[usize]) -> policies::Result<EncoderInput> {
-        let (v, h, w) = (self.views, self.height, self.width);
-        let mut images = Vec::with_capacity(indices.len() * v * 3 * h * w);
-        for &i in indices {
-            let bytes = &self.images[i];
-            for view in 0..v {
-                let pixels = &bytes[view * h * w * 3..(view + 1) * h * w * 3];
-                for c in 0..3 {
-                    images.extend(pixels.chunks_exact(3).map(|p| f32::from(p[c]) / 255.0));
-                }
-            }
-        }
-        let b = indices.len();
-        let tactile: Vec<f32> = indices.iter().flat_map(|&i| self.tactile[i].iter().copied()).collect();
-        Ok(EncoderInput {
-            images: Tensor::from_vec(images, (b, v, 3, h, w), &Device::Cpu)?,
-            tactile: Some(Tensor::from_vec(tactile, (b, 2, self.taxels), &Device::Cpu)?),
-        })
-    }
-
-    fn random_episode(&self, rng: &mut Rng, min_len: usize) -> (usize, usize) {
-        loop {
-            let (start, len) = self.episodes[rng.below(self.episodes.len())];
-            if len >= min_len {
-                return (start, len);
-            }
-        }
-    }
-}
-
 impl PretrainData for Frames {
     fn pair_batch(&self, batch: usize, offset: usize, rng: &mut Rng) -> policies::Result<(EncoderInput, EncoderInput)> {
         let (mut now, mut later) = (Vec::with_capacity(batch), Vec::with_capacity(batch));
@@ -139,7 +63,7 @@ impl PretrainData for Frames {
             now.push(t);
             later.push(t + offset);
         }
-        Ok((self.input(&now)?, self.input(&later)?))
+        Ok((self.inputs(&now)?, self.inputs(&later)?))
     }
 
     fn triplet_batch(&self, batch: usize, rng: &mut Rng) -> policies::Result<TclBatch> {
@@ -156,10 +80,10 @@ impl PretrainData for Frames {
             groups[3].push(other_start + rng.below(other_len));
         }
         Ok(TclBatch {
-            anchor: self.input(&groups[0])?,
-            closer: self.input(&groups[1])?,
-            farther: self.input(&groups[2])?,
-            other_demo: self.input(&groups[3])?,
+            anchor: self.inputs(&groups[0])?,
+            closer: self.inputs(&groups[1])?,
+            farther: self.inputs(&groups[2])?,
+            other_demo: self.inputs(&groups[3])?,
         })
     }
 }
@@ -192,7 +116,7 @@ pub fn run(args: PretrainArgs) -> Result<()> {
     config.seed = scenarios::run_seed(scenarios::SeedDomain::Train, args.seed);
     config.checkpoint_every = args.checkpoint_every;
     config.validate()?;
-    let frames = Frames::load(&dataset)?;
+    let frames = Frames::load(&dataset, dataset.episodes().len())?;
     let bar = ProgressBar::new(config.steps);
     bar.set_style(
         ProgressStyle::with_template("{spinner} pretrain [{bar:30}] {pos}/{len} {per_sec} eta {eta} {msg}")

@@ -2,10 +2,10 @@
 //! per finger from 1D convolutions over its taxels, fused by a transformer decoder whose learned
 //! query tokens attend to the view and tactile tokens; the queries become the latent state x_t.
 
-use crate::layers::{DecoderLayer, LayerNorm, ResidualBlock2d, conv1d_same, groups_for};
+use crate::layers::{Conv2d, DecoderLayer, LayerNorm, ResidualBlock2d, conv1d_same, groups_for};
 use crate::{PolicyError, Result};
 use candle_core::{D, Module, Tensor};
-use candle_nn::{Conv2dConfig, VarBuilder};
+use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
 /// A ResNet-style image trunk: a stride-2 stem, residual stages (the first block of each halves
@@ -32,7 +32,7 @@ impl CnnConfig {
 
 #[derive(Debug, Clone)]
 pub struct Cnn {
-    stem: candle_nn::Conv2d,
+    stem: Conv2d,
     stem_norm: candle_nn::GroupNorm,
     blocks: Vec<ResidualBlock2d>,
     proj: candle_nn::Linear,
@@ -43,13 +43,7 @@ impl Cnn {
         let Some((&stem_ch, stages)) = config.channels.split_first() else {
             return Err(PolicyError::Config("a CNN needs at least one channel count".into()));
         };
-        let stem = candle_nn::conv2d_no_bias(
-            3,
-            stem_ch,
-            3,
-            Conv2dConfig { padding: 1, stride: 2, ..Default::default() },
-            vb.pp("stem"),
-        )?;
+        let stem = Conv2d::new(3, stem_ch, 3, 2, 1, vb.pp("stem"))?;
         let stem_norm = candle_nn::group_norm(groups_for(stem_ch), stem_ch, 1e-5, vb.pp("stem_norm"))?;
         let mut blocks = Vec::new();
         let mut input = stem_ch;

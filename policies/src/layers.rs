@@ -3,7 +3,7 @@
 //! silently, so this module uses explicit ops instead.
 
 use candle_core::{D, Module, Result, Tensor};
-use candle_nn::{Conv1dConfig, Conv2dConfig, VarBuilder};
+use candle_nn::VarBuilder;
 
 /// Layer normalisation over the last dimension, written out so that gradients flow.
 #[derive(Debug, Clone)]
@@ -144,26 +144,18 @@ pub fn groups_for(channels: usize) -> usize {
 /// A ResNet basic block: conv3x3(stride) - GN - ReLU - conv3x3 - GN, plus a projected skip.
 #[derive(Debug, Clone)]
 pub struct ResidualBlock2d {
-    conv1: candle_nn::Conv2d,
+    conv1: Conv2d,
     norm1: candle_nn::GroupNorm,
-    conv2: candle_nn::Conv2d,
+    conv2: Conv2d,
     norm2: candle_nn::GroupNorm,
-    skip: Option<candle_nn::Conv2d>,
+    skip: Option<Conv2d>,
 }
 
 impl ResidualBlock2d {
     pub fn new(input: usize, output: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
-        let conv = |i, o, s, vb| {
-            candle_nn::conv2d_no_bias(i, o, 3, Conv2dConfig { padding: 1, stride: s, ..Default::default() }, vb)
-        };
+        let conv = |i, o, s, vb| Conv2d::new(i, o, 3, s, 1, vb);
         let skip = if stride != 1 || input != output {
-            Some(candle_nn::conv2d_no_bias(
-                input,
-                output,
-                1,
-                Conv2dConfig { stride, ..Default::default() },
-                vb.pp("skip"),
-            )?)
+            Some(Conv2d::new(input, output, 1, stride, 0, vb.pp("skip"))?)
         } else {
             None
         };
@@ -189,49 +181,4 @@ impl Module for ResidualBlock2d {
     }
 }
 
-/// A 1D convolution computed as a 2D convolution over a height-1 image. candle 0.11's own conv1d
-/// returns a wrong kernel gradient for batches larger than one (its conv2d is right), which would
-/// silently corrupt every model that uses it. Same parameters and initialisation as
-/// `candle_nn::conv1d`: `weight` [out, in, kernel] (Kaiming normal) and `bias` [out].
-#[derive(Debug, Clone)]
-pub struct Conv1d {
-    weight: Tensor,
-    bias: Tensor,
-    padding: usize,
-    stride: usize,
-}
-
-impl Conv1d {
-    pub fn new(input: usize, output: usize, kernel: usize, config: Conv1dConfig, vb: VarBuilder) -> Result<Self> {
-        let weight = vb.get_with_hints((output, input, kernel), "weight", candle_nn::init::DEFAULT_KAIMING_NORMAL)?;
-        let bound = 1.0 / ((input * kernel) as f64).sqrt();
-        let bias = vb.get_with_hints(output, "bias", candle_nn::Init::Uniform { lo: -bound, up: bound })?;
-        Ok(Self {
-            weight: weight.unsqueeze(2)?,
-            bias: bias.reshape((1, output, 1))?,
-            padding: config.padding,
-            stride: config.stride,
-        })
-    }
-}
-
-impl Module for Conv1d {
-    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        let padded = xs.pad_with_zeros(D::Minus1, self.padding, self.padding)?;
-        // Keep only the positions the strided kernel reaches: candle's conv2d backward sizes the
-        // input gradient from the height alone, which for a height-1 image is exact only then.
-        let kernel = self.weight.dim(D::Minus1)?;
-        let Some(span) = padded.dim(D::Minus1)?.checked_sub(kernel) else {
-            candle_core::bail!("conv1d input of length {} is shorter than its kernel", xs.dim(D::Minus1)?)
-        };
-        let used = span / self.stride * self.stride + kernel;
-        let padded = padded.narrow(D::Minus1, 0, used)?;
-        let out = padded.unsqueeze(2)?.conv2d(&self.weight, 0, self.stride, 1, 1)?.squeeze(2)?;
-        out.broadcast_add(&self.bias)
-    }
-}
-
-/// A 1D convolution with "same" padding for odd kernels.
-pub fn conv1d_same(input: usize, output: usize, kernel: usize, vb: VarBuilder) -> Result<Conv1d> {
-    Conv1d::new(input, output, kernel, Conv1dConfig { padding: kernel / 2, ..Default::default() }, vb)
-}
+pub use crate::conv::{Conv1d, Conv2d, conv1d_same};

@@ -15,6 +15,7 @@
 //! Tensors are f32 and channel-first; batch is always the first dimension.
 
 pub mod checkpoint;
+pub mod conv;
 pub mod diffusion;
 pub mod encoder;
 mod error;

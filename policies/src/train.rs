@@ -150,6 +150,8 @@ pub struct TrainConfig {
     pub policy: PolicyConfig,
     pub encoder: EncoderSetup,
     pub stats: PolicyStats,
+    /// `(height, width)` of the camera images, in pixels.
+    pub image_size: (usize, usize),
     pub steps: u64,
     pub batch_size: usize,
     pub optimizer: AdamWConfig,
@@ -176,6 +178,9 @@ impl TrainConfig {
                 self.stats.action.min.len(),
                 self.policy.action_dim
             )));
+        }
+        if self.image_size.0 == 0 || self.image_size.1 == 0 {
+            return Err(PolicyError::Config(format!("image size {:?} must be positive", self.image_size)));
         }
         if self.steps == 0 || self.batch_size == 0 || self.checkpoint_every == 0 {
             return Err(PolicyError::Config("steps, batch_size and checkpoint_every must be positive".into()));

@@ -4,7 +4,7 @@
 use crate::layers::{Conv1d, groups_for, mish};
 use crate::{PolicyError, Result};
 use candle_core::{D, Module, Tensor};
-use candle_nn::{Conv1dConfig, VarBuilder};
+use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,13 +53,7 @@ struct ConvBlock {
 impl ConvBlock {
     fn new(input: usize, output: usize, kernel: usize, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
-            conv: Conv1d::new(
-                input,
-                output,
-                kernel,
-                Conv1dConfig { padding: kernel / 2, ..Default::default() },
-                vb.pp("conv"),
-            )?,
+            conv: Conv1d::new(input, output, kernel, kernel / 2, 1, vb.pp("conv"))?,
             norm: candle_nn::group_norm(groups_for(output), output, 1e-5, vb.pp("norm"))?,
         })
     }
@@ -81,9 +75,7 @@ struct ResidualBlock {
 
 impl ResidualBlock {
     fn new(input: usize, output: usize, cond: usize, kernel: usize, vb: VarBuilder) -> Result<Self> {
-        let skip = (input != output)
-            .then(|| Conv1d::new(input, output, 1, Conv1dConfig::default(), vb.pp("skip")))
-            .transpose()?;
+        let skip = (input != output).then(|| Conv1d::new(input, output, 1, 0, 1, vb.pp("skip"))).transpose()?;
         Ok(Self {
             block1: ConvBlock::new(input, output, kernel, vb.pp("block1"))?,
             block2: ConvBlock::new(output, output, kernel, vb.pp("block2"))?,
@@ -153,9 +145,7 @@ impl ConditionalUnet1d {
         let dims: Vec<usize> = std::iter::once(config.action_dim).chain(config.down_dims.iter().copied()).collect();
         let pairs: Vec<(usize, usize)> = dims.windows(2).map(|w| (w[0], w[1])).collect();
         let levels = pairs.len();
-        let resample_conv = |c: usize, stride: usize, vb: VarBuilder| {
-            Conv1d::new(c, c, 3, Conv1dConfig { padding: 1, stride, ..Default::default() }, vb)
-        };
+        let resample_conv = |c: usize, stride: usize, vb: VarBuilder| Conv1d::new(c, c, 3, 1, stride, vb);
         let mut down = Vec::new();
         for (i, &(input, output)) in pairs.iter().enumerate() {
             let vb = vb.pp(format!("down{i}"));
@@ -188,7 +178,7 @@ impl ConditionalUnet1d {
             mid,
             up,
             final_block: ConvBlock::new(first, first, k, vb.pp("final_block"))?,
-            final_conv: Conv1d::new(first, config.action_dim, 1, Conv1dConfig::default(), vb.pp("final_conv"))?,
+            final_conv: Conv1d::new(first, config.action_dim, 1, 0, 1, vb.pp("final_conv"))?,
         })
     }
 

@@ -4,7 +4,7 @@ mod common;
 
 use candle_core::Device;
 use candle_core::Module;
-use candle_nn::Conv1dConfig;
+
 use common::{assert_every_variable_learns, max_gradient_error, random_input, tiny_encoder};
 use policies::encoder::ViTacT;
 use policies::jif::{Jif, JifConfig};
@@ -75,8 +75,7 @@ fn conv1d_gradients_match_finite_differences_on_a_batch() {
     // candle 0.11's own conv1d gets the kernel gradient wrong for batches above one; ours must not.
     for (stride, length) in [(1, 8), (2, 8), (2, 7), (1, 2)] {
         let params = Params::new(0, &Device::Cpu);
-        let config = Conv1dConfig { padding: 1, stride, ..Default::default() };
-        let conv = Conv1d::new(3, 4, 3, config, params.var_builder()).expect("conv");
+        let conv = Conv1d::new(3, 4, 3, 1, stride, params.var_builder()).expect("conv");
         let mut rng = Rng::new(1);
         let x = rng.normal_tensor((3, 3, length), 0.0, 1.0, &Device::Cpu).expect("x");
         let r = rng.normal_tensor((3, 4, (length - 1) / stride + 1), 0.0, 1.0, &Device::Cpu).expect("r");

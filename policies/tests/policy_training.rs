@@ -79,6 +79,7 @@ fn config(encoder: EncoderSetup, frames: &dyn FrameSource) -> TrainConfig {
         policy,
         encoder,
         stats,
+        image_size: (16, 16),
         steps: 6,
         batch_size: 4,
         optimizer: policies::optim::AdamWConfig { lr: 1e-3, ..Default::default() },

@@ -1,0 +1,214 @@
+//! `harness eval`: a trained policy in closed loop in the simulator, at held-out initial states
+//! (evaluation-domain seeds, disjoint from every demonstration and training seed).
+
+use crate::frames::encoder_input;
+use crate::train::task_label;
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::ProgressBar;
+use policies::train::{PolicyRunner, TactileNorm};
+use scenarios::{Action, Embodiment, FailureReason, Object, Outcome, SeedDomain, Task, episode_seed};
+use sim::{Env, Observation, RgbImage, SimConfig};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// The output folder of `harness train` (its policy.safetensors), or the file itself.
+    #[arg(long)]
+    policy: PathBuf,
+    #[arg(long, default_value = "grasp")]
+    task: Task,
+    #[arg(long, default_value = "eggplant")]
+    object: Object,
+    #[arg(long, default_value_t = 15)]
+    trials: u64,
+    /// Base of the evaluation seeds; trial i starts from episode_seed(eval, seed, object, i).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Rollout GIFs written for the first N trials.
+    #[arg(long, default_value_t = 2)]
+    gifs: u64,
+    /// Trials run side by side (default: all cores). The results do not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// One closed-loop trial.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trial {
+    pub trial: u64,
+    pub seed: u64,
+    pub success: bool,
+    /// Control steps taken.
+    pub steps: usize,
+    pub failure: Option<FailureReason>,
+}
+
+impl Trial {
+    pub const CSV_HEADER: &'static str = "trial,seed,success,steps,failure";
+
+    pub fn csv_row(&self) -> String {
+        let failure = self.failure.map_or("", FailureReason::name);
+        format!("{},{},{},{},{failure}", self.trial, self.seed, u8::from(self.success), self.steps)
+    }
+}
+
+/// What to evaluate: a policy on one task and object.
+#[derive(Debug, Clone)]
+pub struct EvalPlan {
+    pub policy: PathBuf,
+    pub task: Task,
+    pub object: Object,
+    pub trials: u64,
+    pub seed: u64,
+    /// Trials whose rollout is written as `trial_<i>.gif` into `gif_dir`.
+    pub gifs: u64,
+    pub gif_dir: Option<PathBuf>,
+    pub threads: usize,
+}
+
+fn policy_file(path: &Path) -> PathBuf {
+    if path.is_dir() { path.join("policy.safetensors") } else { path.to_owned() }
+}
+
+/// The views' bytes and the standardised taxels of an observation, as the dataset stores them.
+fn frame_of(observation: &Observation, norm: &TactileNorm) -> (Vec<u8>, Vec<f32>) {
+    let bytes = observation.images.iter().flat_map(|i| i.pixels.iter().copied()).collect();
+    let raw: Vec<f32> = observation.tactile.left.iter().chain(&observation.tactile.right).map(|&v| v as f32).collect();
+    (bytes, norm.apply(&raw))
+}
+
+/// Runs `trials` (their indices) with one simulator and one policy copy.
+fn run_trials(plan: &EvalPlan, trials: &[u64], bar: &ProgressBar) -> Result<Vec<Trial>> {
+    let mut runner = PolicyRunner::load(&policy_file(&plan.policy))?;
+    let (height, width) = runner.config().image_size;
+    let norm = runner.config().stats.tactile.clone();
+    let mut env = Env::new(SimConfig { image_width: width, image_height: height, ..SimConfig::default() })?;
+    let mut rows = Vec::new();
+    for &trial in trials {
+        let seed = episode_seed(SeedDomain::Eval, plan.seed, plan.object, trial);
+        let mut observation = env.reset(plan.task, plan.object, Embodiment::Robot, seed)?;
+        runner.reset(task_label(plan.task), seed)?;
+        let keep_gif = trial < plan.gifs && plan.gif_dir.is_some();
+        let mut gif_frames = Vec::new();
+        let row = loop {
+            if keep_gif {
+                gif_frames.push(RgbImage::hstack(&observation.images).upscale(2));
+            }
+            let (bytes, taxels) = frame_of(&observation, &norm);
+            let input = encoder_input(&[(&bytes, &taxels)], observation.images.len(), height, width)?;
+            let proprio = observation.proprio.to_array().map(|v| v as f32);
+            let action = runner.act(&input, &proprio)?;
+            let action = Action::from_slice(&action.iter().map(|&v| f64::from(v)).collect::<Vec<_>>())
+                .with_context(|| format!("the policy's action in trial {trial}"))?;
+            let (next, info) = env.step(&action)?;
+            observation = next;
+            if info.outcome.is_done() {
+                if keep_gif {
+                    gif_frames.push(RgbImage::hstack(&observation.images).upscale(2));
+                }
+                let failure = match info.outcome {
+                    Outcome::Failure(reason) => Some(reason),
+                    _ => None,
+                };
+                break Trial { trial, seed, success: info.outcome == Outcome::Success, steps: info.step, failure };
+            }
+        };
+        if let (true, Some(dir)) = (keep_gif, &plan.gif_dir) {
+            write_gif(&dir.join(format!("trial_{trial}.gif")), &gif_frames)?;
+        }
+        rows.push(row);
+        bar.inc(1);
+    }
+    Ok(rows)
+}
+
+/// Evaluates the plan's trials on `plan.threads` threads; rows come back in trial order.
+pub fn evaluate(plan: &EvalPlan, bar: &ProgressBar) -> Result<Vec<Trial>> {
+    if plan.trials == 0 {
+        bail!("--trials must be at least 1");
+    }
+    plan.task.check_object(plan.object)?;
+    if let Some(dir) = &plan.gif_dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let threads = plan.threads.clamp(1, plan.trials as usize);
+    let shares: Vec<Vec<u64>> =
+        (0..threads).map(|t| (0..plan.trials).filter(|i| *i as usize % threads == t).collect()).collect();
+    let results: Vec<Result<Vec<Trial>>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = shares.iter().map(|share| scope.spawn(|| run_trials(plan, share, bar))).collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("an evaluation thread panicked"))))
+            .collect()
+    });
+    let mut rows = Vec::new();
+    for result in results {
+        rows.extend(result?);
+    }
+    rows.sort_by_key(|r| r.trial);
+    Ok(rows)
+}
+
+/// Writes frames as an animated GIF at the control rate (0.1 s a frame).
+pub fn write_gif(path: &Path, frames: &[RgbImage]) -> Result<()> {
+    let Some(first) = frames.first() else { bail!("no frames for {}", path.display()) };
+    let (w, h) = (u16::try_from(first.width)?, u16::try_from(first.height)?);
+    let mut bytes = Vec::new();
+    {
+        let mut encoder = gif::Encoder::new(&mut bytes, w, h, &[])?;
+        encoder.set_repeat(gif::Repeat::Infinite)?;
+        for image in frames {
+            let mut frame = gif::Frame::from_rgb_speed(w, h, &image.pixels, 10);
+            frame.delay = 10;
+            encoder.write_frame(&frame)?;
+        }
+    }
+    scenarios::write_atomically(path, &bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+/// The trials' rows as CSV text with a header.
+pub fn trials_csv(rows: &[Trial]) -> String {
+    let mut csv = format!("{}\n", Trial::CSV_HEADER);
+    for row in rows {
+        csv.push_str(&row.csv_row());
+        csv.push('\n');
+    }
+    csv
+}
+
+pub fn run(args: EvalArgs) -> Result<()> {
+    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let plan = EvalPlan {
+        policy: args.policy.clone(),
+        task: args.task,
+        object: args.object,
+        trials: args.trials,
+        seed: args.seed,
+        gifs: args.gifs,
+        gif_dir: Some(args.out.clone()),
+        threads,
+    };
+    let bar = ProgressBar::new(args.trials).with_message(format!("eval {} {}", args.task, args.object));
+    let rows = evaluate(&plan, &bar)?;
+    bar.finish_and_clear();
+    let path = args.out.join("trials.csv");
+    scenarios::write_atomically(&path, trials_csv(&rows).as_bytes())
+        .with_context(|| format!("writing {}", path.display()))?;
+    let successes = rows.iter().filter(|r| r.success).count();
+    let tally = reports::Tally::new(successes as u32, rows.len() as u32);
+    let (lo, hi) = tally.wilson95();
+    println!(
+        "{} {}: {successes}/{} successes ({:.1}%, 95% interval {:.1}-{:.1}%); wrote {}",
+        args.task,
+        args.object,
+        rows.len(),
+        100.0 * tally.rate(),
+        100.0 * lo,
+        100.0 * hi,
+        args.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,110 @@
+//! A dataset's frames in memory, as the learning stack reads them: camera bytes, normalised
+//! tactile readings, proprioception and actions, and per episode its span of frames.
+
+use anyhow::{Context, Result};
+use candle_core::{Device, Tensor};
+use datasets::Dataset;
+use indicatif::ProgressBar;
+use policies::encoder::EncoderInput;
+use policies::train::{FrameSource, TactileNorm};
+
+pub struct Frames {
+    /// Per frame, the views' RGB bytes one after another (HWC each).
+    pub images: Vec<Vec<u8>>,
+    /// Per frame, both pads' taxels, standardised with `tactile_norm`.
+    pub tactile: Vec<Vec<f32>>,
+    pub state: Vec<Vec<f32>>,
+    /// Per frame, the action taken (teleop datasets only).
+    pub actions: Option<Vec<Vec<f32>>>,
+    /// `(first frame, length)` per episode.
+    pub episodes: Vec<(usize, usize)>,
+    pub tactile_norm: TactileNorm,
+    pub views: usize,
+    pub width: usize,
+    pub height: usize,
+}
+
+impl Frames {
+    /// The first `episodes` episodes of `dataset`, tactile standardised by the dataset's statistics.
+    pub fn load(dataset: &Dataset, episodes: usize) -> Result<Self> {
+        let spec = dataset.spec();
+        let stats = dataset.stats().get("observation.tactile").context("the dataset has no tactile statistics")?;
+        let tactile_norm = TactileNorm {
+            mean: stats.mean.iter().map(|&m| m as f32).collect(),
+            std: stats.std.iter().map(|&s| s as f32).collect(),
+        };
+        let mut frames = Frames {
+            images: Vec::new(),
+            tactile: Vec::new(),
+            state: Vec::new(),
+            actions: spec.has_actions().then(Vec::new),
+            episodes: Vec::new(),
+            tactile_norm,
+            views: spec.cameras.len(),
+            width: spec.image_width,
+            height: spec.image_height,
+        };
+        let bar = ProgressBar::new(episodes as u64).with_message("loading episodes");
+        for episode in 0..episodes {
+            let start = frames.images.len();
+            for frame in dataset.read_episode(episode)? {
+                frames.images.push(frame.images.iter().flat_map(|i| i.pixels.iter().copied()).collect());
+                frames.tactile.push(frames.tactile_norm.apply(&frame.tactile));
+                frames.state.push(frame.state.to_vec());
+                if let Some(actions) = &mut frames.actions {
+                    let action =
+                        frame.action.with_context(|| format!("episode {episode} has a frame without action"))?;
+                    actions.push(action.to_vec());
+                }
+            }
+            frames.episodes.push((start, frames.images.len() - start));
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        Ok(frames)
+    }
+
+    pub fn random_episode(&self, rng: &mut policies::rng::Rng, min_len: usize) -> (usize, usize) {
+        loop {
+            let (start, len) = self.episodes[rng.below(self.episodes.len())];
+            if len >= min_len {
+                return (start, len);
+            }
+        }
+    }
+}
+
+/// The encoder input of frames given as (views' bytes, normalised taxels of both pads).
+pub fn encoder_input(
+    frames: &[(&[u8], &[f32])],
+    views: usize,
+    height: usize,
+    width: usize,
+) -> policies::Result<EncoderInput> {
+    let (v, h, w) = (views, height, width);
+    let mut images = Vec::with_capacity(frames.len() * v * 3 * h * w);
+    let mut tactile = Vec::new();
+    for (bytes, taxels) in frames {
+        for view in 0..v {
+            let pixels = &bytes[view * h * w * 3..(view + 1) * h * w * 3];
+            for c in 0..3 {
+                images.extend(pixels.chunks_exact(3).map(|p| f32::from(p[c]) / 255.0));
+            }
+        }
+        tactile.extend_from_slice(taxels);
+    }
+    let b = frames.len();
+    let per_pad = tactile.len() / (2 * b.max(1));
+    Ok(EncoderInput {
+        images: Tensor::from_vec(images, (b, v, 3, h, w), &Device::Cpu)?,
+        tactile: Some(Tensor::from_vec(tactile, (b, 2, per_pad), &Device::Cpu)?),
+    })
+}
+
+impl FrameSource for Frames {
+    fn inputs(&self, indices: &[usize]) -> policies::Result<EncoderInput> {
+        let frames: Vec<(&[u8], &[f32])> =
+            indices.iter().map(|&i| (self.images[i].as_slice(), self.tactile[i].as_slice())).collect();
+        encoder_input(&frames, self.views, self.height, self.width)
+    }
+}

@@ -1,0 +1,212 @@
+//! `harness train`: a diffusion policy on robot (teleop) demonstrations, on top of a pre-trained
+//! encoder (frozen or fine-tuned) or with the DP baseline's CNN per view trained end to end.
+
+use crate::frames::Frames;
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use datasets::Dataset;
+use indicatif::{ProgressBar, ProgressStyle};
+use policies::checkpoint;
+use policies::encoder::EncoderConfig;
+use policies::policy::PolicyConfig;
+use policies::train::{BaselineConfig, Demos, EncoderSetup, TrainConfig, train_policy};
+use scenarios::Task;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Preset {
+    /// Sized for a 2-core CPU.
+    Small,
+    /// The paper's sizes.
+    Paper,
+}
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// `none` for the DP baseline (a CNN per view trained end to end), or the output folder of
+    /// `harness pretrain` (its encoder.safetensors) for DP + JIF / DP + TCL.
+    #[arg(long)]
+    encoder: String,
+    /// A teleop dataset made by `harness demos --style teleop`.
+    #[arg(long)]
+    data: PathBuf,
+    /// Robot demonstrations used: the dataset's first N episodes.
+    #[arg(long)]
+    demos: usize,
+    /// Train the pre-trained encoder with the policy instead of freezing it.
+    #[arg(long)]
+    fine_tune: bool,
+    /// With `--encoder none`: initial weights for each view's CNN (safetensors, names as the CNN's
+    /// own: `stem.weight`, `stage0.block0.conv1.weight`, ...). Weights left out keep their
+    /// random initialisation.
+    #[arg(long, value_name = "FILE")]
+    init_weights: Option<PathBuf>,
+    /// Policy (and baseline encoder) sizes.
+    #[arg(long, value_enum, default_value = "small")]
+    preset: Preset,
+    /// With `--encoder none`: leave the taxel readings out of the baseline's features.
+    #[arg(long)]
+    no_tactile: bool,
+    #[arg(long, default_value_t = 1000)]
+    steps: u64,
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f64,
+    /// Training seed (initial weights, batches, noise).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 200)]
+    checkpoint_every: u64,
+    /// Output folder; a run found there with the same config is resumed.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// The policy's task label u: which task, grasping or peg-in-hole.
+pub fn task_label(task: Task) -> usize {
+    match task {
+        Task::Grasp => 0,
+        Task::Peg => 1,
+    }
+}
+
+/// The weights and config of an encoder saved by `harness pretrain` in `dir`, names relative to
+/// the encoder.
+pub fn pretrained_encoder(dir: &Path) -> Result<(EncoderConfig, BTreeMap<String, candle_core::Tensor>)> {
+    let path = if dir.is_dir() { dir.join("encoder.safetensors") } else { dir.to_owned() };
+    let ckpt = checkpoint::load(&path, &candle_core::Device::Cpu)?;
+    let config: EncoderConfig = ckpt.config()?;
+    let weights = ckpt
+        .group("encoder")?
+        .iter()
+        .map(|(name, t)| (name.strip_prefix("encoder.").unwrap_or(name).to_owned(), t.clone()))
+        .collect();
+    Ok((config, weights))
+}
+
+/// What a training run needs besides its data: the encoder set-up and weights and the sizes.
+#[derive(Debug, Clone)]
+pub struct TrainPlan {
+    pub encoder: Option<PathBuf>,
+    pub fine_tune: bool,
+    pub init_weights: Option<PathBuf>,
+    pub preset: Preset,
+    pub tactile: bool,
+    pub steps: u64,
+    pub batch: usize,
+    pub lr: f64,
+    pub seed: u64,
+    pub checkpoint_every: u64,
+}
+
+/// Trains a policy on the first `demos` episodes of `dataset` into `out`, showing progress.
+pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, label: &str) -> Result<()> {
+    let spec = dataset.spec();
+    if !spec.has_actions() {
+        bail!("the dataset holds {:?} demonstrations without actions; a policy trains on teleop demos", spec.style);
+    }
+    let available = dataset.episodes().len();
+    if demos == 0 || demos > available {
+        bail!("--demos {demos} must be in 1..={available} (the dataset's episodes)");
+    }
+    let (setup, weights) = match &plan.encoder {
+        Some(dir) => {
+            let (config, weights) = pretrained_encoder(dir)
+                .with_context(|| format!("loading the pre-trained encoder from {}", dir.display()))?;
+            if config.views != spec.cameras.len() {
+                bail!("the encoder reads {} views, the dataset has {}", config.views, spec.cameras.len());
+            }
+            let setup = if plan.fine_tune { EncoderSetup::FineTuned(config) } else { EncoderSetup::Frozen(config) };
+            (setup, Some(weights))
+        }
+        None => {
+            let taxels = if plan.tactile { spec.tactile_len() } else { 0 };
+            let views = spec.cameras.len();
+            let config = match plan.preset {
+                Preset::Small => BaselineConfig::small(views, taxels),
+                Preset::Paper => BaselineConfig::paper(views, taxels),
+            };
+            let weights = plan
+                .init_weights
+                .as_ref()
+                .map(|file| {
+                    candle_core::safetensors::load(file, &candle_core::Device::Cpu)
+                        .map(|w| w.into_iter().collect::<BTreeMap<_, _>>())
+                        .with_context(|| format!("reading initial weights {}", file.display()))
+                })
+                .transpose()?;
+            (EncoderSetup::Baseline(config), weights)
+        }
+    };
+    let frames = Frames::load(dataset, demos)?;
+    let actions = frames.actions.clone().context("the dataset has no actions")?;
+    let task = task_label(spec.task);
+    let data = Demos {
+        episodes: frames.episodes.clone(),
+        proprio: frames.state.clone(),
+        actions,
+        tasks: vec![task; demos],
+        frames: &frames,
+    };
+    let obs_dim = setup.feature_dim() + frames.state[0].len();
+    let action_dim = scenarios::ActionSpec::DIM;
+    let policy = match plan.preset {
+        Preset::Small => PolicyConfig::small(obs_dim, action_dim),
+        Preset::Paper => PolicyConfig::paper(obs_dim, action_dim),
+    };
+    let config = TrainConfig {
+        policy,
+        encoder: setup,
+        stats: data.stats(frames.tactile_norm.clone())?,
+        image_size: (frames.height, frames.width),
+        steps: plan.steps,
+        batch_size: plan.batch,
+        optimizer: policies::optim::AdamWConfig { lr: plan.lr, ..Default::default() },
+        warmup_steps: (plan.steps / 20).min(500),
+        // Training seeds live in their own domain, apart from demonstration and evaluation seeds.
+        seed: scenarios::run_seed(scenarios::SeedDomain::Train, plan.seed),
+        checkpoint_every: plan.checkpoint_every,
+    };
+    config.validate()?;
+    let bar = ProgressBar::new(config.steps);
+    bar.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{spinner}} {label} [{{bar:30}}] {{pos}}/{{len}} {{per_sec}} eta {{eta}} {{msg}}"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    train_policy(&config, &data, weights.as_ref(), out, |row| {
+        bar.set_position(row.step);
+        bar.set_message(format!("loss {:.4}", row.loss));
+    })?;
+    bar.finish_and_clear();
+    Ok(())
+}
+
+pub fn run(args: TrainArgs) -> Result<()> {
+    let encoder = (args.encoder != "none").then(|| PathBuf::from(&args.encoder));
+    if encoder.is_none() && args.fine_tune {
+        bail!("--fine-tune needs a pre-trained encoder (--encoder DIR)");
+    }
+    if encoder.is_some() && args.init_weights.is_some() {
+        bail!("--init-weights is for the DP baseline (--encoder none); a pre-trained encoder brings its own");
+    }
+    let plan = TrainPlan {
+        encoder,
+        fine_tune: args.fine_tune,
+        init_weights: args.init_weights,
+        preset: args.preset,
+        tactile: !args.no_tactile,
+        steps: args.steps,
+        batch: args.batch,
+        lr: args.lr,
+        seed: args.seed,
+        checkpoint_every: args.checkpoint_every,
+    };
+    let dataset = Dataset::open(&args.data)?;
+    train(&plan, &dataset, args.demos, &args.out, "train")?;
+    println!("wrote {}: policy.safetensors, checkpoint.safetensors, losses.csv, config.json", args.out.display());
+    Ok(())
+}
