@@ -1,10 +1,12 @@
 //! The JIF bench command line as a library, so that end-to-end tests drive exactly what users run.
 
+mod compare;
 mod demos;
 mod eval;
 mod frames;
 mod pretrain;
 mod scene;
+mod sweep;
 mod train;
 
 use clap::{Parser, Subcommand};
@@ -33,6 +35,12 @@ enum Command {
     Train(train::TrainArgs),
     /// Run a trained policy in closed loop at held-out initial states.
     Eval(eval::EvalArgs),
+    /// Run the paper's experiments end to end and write the report (the main command).
+    Sweep(sweep::SweepArgs),
+    /// Merge the result folders of sharded sweeps into one report.
+    Aggregate(sweep::AggregateArgs),
+    /// Compare two sweeps cell by cell; fails when a success rate drops significantly.
+    Compare(compare::CompareArgs),
 }
 
 /// Parses `args` (the program name first) and runs the command.
@@ -48,5 +56,8 @@ where
         Command::Pretrain(args) => pretrain::run(args),
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Sweep(args) => sweep::run(args),
+        Command::Aggregate(args) => sweep::aggregate(args),
+        Command::Compare(args) => compare::run(args),
     }
 }

@@ -1,0 +1,291 @@
+//! What a sweep runs: presets sized for CI, for this 2-core machine and for the paper, overridden
+//! field by field from a TOML file and validated before any work starts.
+
+use anyhow::{Result, bail};
+use clap::ValueEnum;
+use scenarios::{Object, Task};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Preset {
+    /// Every stage with tiny sizes, for CI (minutes).
+    Smoke,
+    /// Meaningful curves on a 2-core CPU in under an hour.
+    Quick,
+    /// The paper's sizes, for a big machine.
+    Paper,
+}
+
+/// The three methods of the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Diffusion policy with a CNN per view trained end to end; no human data.
+    Dp,
+    /// Diffusion policy on a ViTacT pre-trained by time-contrastive learning on human demos.
+    DpTcl,
+    /// Diffusion policy on a ViTacT pre-trained by JIF on human demos (the paper's method).
+    DpJif,
+}
+
+impl Method {
+    pub const ALL: [Method; 3] = [Method::Dp, Method::DpTcl, Method::DpJif];
+
+    /// The paper's name.
+    pub fn label(self) -> &'static str {
+        match self {
+            Method::Dp => "DP",
+            Method::DpTcl => "DP + TCL",
+            Method::DpJif => "DP + JIF",
+        }
+    }
+
+    /// The name in result files.
+    pub fn key(self) -> &'static str {
+        match self {
+            Method::Dp => "dp",
+            Method::DpTcl => "dp_tcl",
+            Method::DpJif => "dp_jif",
+        }
+    }
+}
+
+impl fmt::Display for Method {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.key())
+    }
+}
+
+/// Every field of a sweep. A TOML file may set any of them; the rest come from the preset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SweepConfig {
+    pub preset: Preset,
+    /// Base seed of demos, training and evaluation (each in its own seed domain).
+    pub seed: u64,
+    /// Side of the camera images, in pixels.
+    pub image_size: usize,
+    pub methods: Vec<Method>,
+    /// Human demonstrations per object for pre-training (all five grasp objects).
+    pub human_demos_per_object: usize,
+    /// Robot demo counts of the success-vs-demos curve (eggplant).
+    pub robot_demos: Vec<usize>,
+    /// Robot demos of the policies evaluated on every object (the paper's Table I: 50).
+    pub generalization_demos: usize,
+    /// Objects of the generalization table; the first is the in-distribution object.
+    pub objects: Vec<Object>,
+    /// Closed-loop trials per cell.
+    pub trials: u64,
+    /// Run the tactile ablation (DP + JIF without vs with touch, on grasp and on peg-in-hole).
+    pub tactile_ablation: bool,
+    /// Robot demo counts of the tactile ablation.
+    pub ablation_demos: Vec<usize>,
+    /// Human peg-in-hole demonstrations for the ablation's pre-training.
+    pub human_peg_demos: usize,
+    /// `small` (CPU) or `paper` model sizes.
+    pub model: ModelSize,
+    pub pretrain_steps: u64,
+    pub pretrain_batch: usize,
+    pub pretrain_lr: f64,
+    pub train_steps: u64,
+    pub train_batch: usize,
+    pub train_lr: f64,
+    /// Rollout GIFs kept per cell.
+    pub gifs_per_cell: u64,
+    /// Threads for demo generation and evaluation.
+    pub threads: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelSize {
+    Small,
+    Paper,
+}
+
+impl SweepConfig {
+    pub fn preset(preset: Preset) -> Self {
+        let quick = Self {
+            preset,
+            seed: 0,
+            image_size: 32,
+            methods: Method::ALL.to_vec(),
+            human_demos_per_object: 20,
+            robot_demos: vec![2, 5, 10, 20, 50],
+            generalization_demos: 50,
+            objects: Task::Grasp.objects().to_vec(),
+            trials: 15,
+            tactile_ablation: true,
+            ablation_demos: vec![20],
+            human_peg_demos: 40,
+            model: ModelSize::Small,
+            pretrain_steps: 300,
+            pretrain_batch: 16,
+            pretrain_lr: 3e-4,
+            train_steps: 300,
+            train_batch: 32,
+            train_lr: 3e-4,
+            gifs_per_cell: 1,
+            threads: 2,
+        };
+        match preset {
+            Preset::Quick => quick,
+            Preset::Smoke => Self {
+                image_size: 16,
+                human_demos_per_object: 2,
+                robot_demos: vec![1, 3],
+                generalization_demos: 3,
+                objects: vec![Object::Eggplant, Object::Lego],
+                trials: 2,
+                ablation_demos: vec![2],
+                human_peg_demos: 2,
+                pretrain_steps: 4,
+                pretrain_batch: 4,
+                train_steps: 6,
+                train_batch: 4,
+                ..quick
+            },
+            Preset::Paper => Self {
+                image_size: 64,
+                human_demos_per_object: 1000,
+                robot_demos: vec![1, 2, 5, 10, 20, 50, 100, 200],
+                ablation_demos: vec![10, 50, 100],
+                human_peg_demos: 1000,
+                model: ModelSize::Paper,
+                pretrain_steps: 20_000,
+                pretrain_batch: 64,
+                train_steps: 20_000,
+                train_batch: 64,
+                train_lr: 1e-4,
+                gifs_per_cell: 3,
+                threads: std::thread::available_parallelism().map_or(2, |n| n.get()),
+                ..quick
+            },
+        }
+    }
+
+    /// The preset named in `toml` (or `fallback`), with every field the file sets overridden.
+    pub fn from_toml(text: &str, fallback: Preset) -> Result<Self> {
+        let table: toml::Table = toml::from_str(text)?;
+        let preset = match table.get("preset") {
+            Some(value) => Preset::deserialize(value.clone())
+                .map_err(|e| anyhow::anyhow!("preset: {e} (expected smoke, quick or paper)"))?,
+            None => fallback,
+        };
+        let mut merged = toml::Table::try_from(Self::preset(preset))?;
+        for (key, value) in table {
+            if !merged.contains_key(&key) {
+                bail!(
+                    "unknown config key `{key}`; known keys: {}",
+                    merged.keys().cloned().collect::<Vec<_>>().join(", ")
+                );
+            }
+            merged.insert(key, value);
+        }
+        let config: Self = merged.try_into()?;
+        Ok(config)
+    }
+
+    /// Refuses values that cannot run, naming the field.
+    pub fn validate(&self) -> Result<()> {
+        let positive = [
+            ("image_size", self.image_size as u64),
+            ("human_demos_per_object", self.human_demos_per_object as u64),
+            ("generalization_demos", self.generalization_demos as u64),
+            ("trials", self.trials),
+            ("pretrain_steps", self.pretrain_steps),
+            ("train_steps", self.train_steps),
+            ("train_batch", self.train_batch as u64),
+            ("threads", self.threads as u64),
+        ];
+        for (name, value) in positive {
+            if value == 0 {
+                bail!("config `{name}` must be at least 1");
+            }
+        }
+        if !(8..=512).contains(&self.image_size) {
+            bail!("config `image_size` {} must be in 8..=512", self.image_size);
+        }
+        if self.pretrain_batch < 2 {
+            bail!("config `pretrain_batch` must be at least 2 (contrastive and covariance terms need pairs)");
+        }
+        if self.human_demos_per_object * self.objects.len() < 2 {
+            bail!("config `human_demos_per_object` gives fewer than 2 human demos");
+        }
+        for (name, lr) in [("pretrain_lr", self.pretrain_lr), ("train_lr", self.train_lr)] {
+            if !(lr > 0.0 && lr < 1.0) {
+                bail!("config `{name}` {lr} must be in (0, 1)");
+            }
+        }
+        if self.methods.is_empty() {
+            bail!("config `methods` is empty");
+        }
+        if self.robot_demos.is_empty() || self.robot_demos.contains(&0) {
+            bail!("config `robot_demos` must list positive counts");
+        }
+        if self.tactile_ablation && (self.ablation_demos.is_empty() || self.ablation_demos.contains(&0)) {
+            bail!("config `ablation_demos` must list positive counts");
+        }
+        if self.tactile_ablation && self.human_peg_demos < 2 {
+            bail!("config `human_peg_demos` must be at least 2");
+        }
+        if self.objects.is_empty() {
+            bail!("config `objects` is empty");
+        }
+        for &object in &self.objects {
+            if Task::Grasp.check_object(object).is_err() {
+                bail!("config `objects`: {object} is not a grasp object");
+            }
+        }
+        Ok(())
+    }
+
+    /// The largest robot demo count any policy of `task` needs.
+    pub fn robot_demos_needed(&self, task: Task) -> usize {
+        match task {
+            Task::Grasp => {
+                let curve = self.robot_demos.iter().copied().max().unwrap_or(1);
+                let ablation =
+                    if self.tactile_ablation { self.ablation_demos.iter().copied().max().unwrap_or(1) } else { 1 };
+                curve.max(self.generalization_demos).max(ablation)
+            }
+            Task::Peg => self.ablation_demos.iter().copied().max().unwrap_or(1),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_preset_validates_and_toml_overrides_fields() {
+        for preset in [Preset::Smoke, Preset::Quick, Preset::Paper] {
+            SweepConfig::preset(preset).validate().expect("preset is valid");
+        }
+        let config = SweepConfig::from_toml("preset = \"smoke\"\ntrials = 4\nrobot_demos = [1, 2]\n", Preset::Quick)
+            .expect("parse");
+        assert_eq!((config.preset, config.trials, config.robot_demos.clone()), (Preset::Smoke, 4, vec![1, 2]));
+        assert_eq!(config.image_size, SweepConfig::preset(Preset::Smoke).image_size);
+        let round_trip = toml::to_string(&config).expect("to toml");
+        assert_eq!(SweepConfig::from_toml(&round_trip, Preset::Quick).expect("reparse"), config);
+    }
+
+    #[test]
+    fn bad_configs_name_what_is_wrong() {
+        let err = |text: &str| {
+            SweepConfig::from_toml(text, Preset::Smoke).and_then(|c| c.validate()).expect_err(text).to_string()
+        };
+        assert!(err("trails = 3").contains("unknown config key `trails`"));
+        assert!(err("trials = 0").contains("`trials`"));
+        assert!(err("train_lr = -1.0").contains("`train_lr`"));
+        assert!(err("preset = \"huge\"").contains("preset"));
+        assert!(err("objects = [\"peg\"]").contains("not a grasp object"));
+        assert!(err("objects = [\"teapot\"]").contains("teapot"));
+        assert!(err("image_size = 1024").contains("image_size"));
+        assert!(err("robot_demos = [0]").contains("robot_demos"));
+        assert!(err("trials = \"many\"").contains("trials"));
+    }
+}

@@ -1,0 +1,302 @@
+//! The sweep's grid: the evaluation cells and the artifacts (datasets, encoders, policies) they
+//! need, each named by a hash of everything that decides its content.
+
+use super::config::{Method, ModelSize, SweepConfig};
+use anyhow::{Context, Result};
+use datasets::Dataset;
+use scenarios::{DemoStyle, Object, Task};
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+/// One evaluation cell: a method's policy, with or without touch, trained on `demos` robot demos
+/// and evaluated on one task and object.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct Cell {
+    pub method: Method,
+    pub tactile: bool,
+    pub task: Task,
+    pub object: Object,
+    pub demos: usize,
+}
+
+impl Cell {
+    pub fn id(&self) -> String {
+        let touch = if self.tactile { "touch" } else { "notouch" };
+        format!("{}-{touch}-{}-{}-{}", self.method, self.task, self.object, self.demos)
+    }
+
+    pub fn file_name(&self) -> String {
+        format!("{}.json", self.id())
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemosKey {
+    pub style: DemoStyle,
+    pub task: Task,
+    pub objects: Vec<Object>,
+    pub per_object: usize,
+    pub seed: u64,
+    pub image_size: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EncoderKey {
+    /// `jif` or `tcl`.
+    pub method: String,
+    pub data: String,
+    pub tactile: bool,
+    pub steps: u64,
+    pub batch: usize,
+    pub lr: f64,
+    pub seed: u64,
+    pub model: ModelSize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicyKey {
+    /// What the cells call it, for progress messages.
+    pub label: String,
+    pub encoder: Option<String>,
+    pub data: String,
+    pub demos: usize,
+    pub tactile: bool,
+    pub steps: u64,
+    pub batch: usize,
+    pub lr: f64,
+    pub seed: u64,
+    pub model: ModelSize,
+}
+
+/// Something a cell needs, made once and cached under `<cache>/<kind>/<hash>`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Artifact {
+    Demos(DemosKey),
+    Encoder(EncoderKey),
+    Policy(PolicyKey),
+}
+
+/// FNV-1a, 64 bits: stable across Rust versions and platforms, unlike std's hasher.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
+impl Artifact {
+    /// The key with the code version, as hashed and as written beside the artifact.
+    pub fn key_json(&self) -> serde_json::Value {
+        serde_json::json!({ "jif_bench": env!("CARGO_PKG_VERSION"), "artifact": self })
+    }
+
+    pub fn hash(&self) -> String {
+        format!("{:016x}", fnv1a(self.key_json().to_string().as_bytes()))
+    }
+
+    fn kind(&self) -> &'static str {
+        match self {
+            Artifact::Demos(_) => "demos",
+            Artifact::Encoder(_) => "encoders",
+            Artifact::Policy(_) => "policies",
+        }
+    }
+
+    /// 0 for demos, 1 for encoders, 2 for policies: the order they are made in.
+    pub fn stage(&self) -> u8 {
+        match self {
+            Artifact::Demos(_) => 0,
+            Artifact::Encoder(_) => 1,
+            Artifact::Policy(_) => 2,
+        }
+    }
+
+    pub fn dir(&self, cache: &Path) -> PathBuf {
+        cache.join(self.kind()).join(self.hash())
+    }
+
+    pub fn label(&self) -> String {
+        match self {
+            Artifact::Demos(d) => format!("{} {} demos x{}", d.style, d.task, d.per_object),
+            Artifact::Encoder(e) => format!("{} encoder{}", e.method, if e.tactile { " + touch" } else { "" }),
+            Artifact::Policy(p) => format!("policy {}", p.label),
+        }
+    }
+
+    /// Whether the cached artifact is complete (its last file is written).
+    pub fn is_complete(&self, cache: &Path) -> bool {
+        let dir = self.dir(cache);
+        match self {
+            Artifact::Demos(_) => Dataset::open(&dir).is_ok(),
+            Artifact::Encoder(_) => dir.join("encoder.safetensors").exists(),
+            Artifact::Policy(_) => dir.join("policy.safetensors").exists(),
+        }
+    }
+
+    fn parents(&self) -> Vec<&String> {
+        match self {
+            Artifact::Demos(_) => vec![],
+            Artifact::Encoder(e) => vec![&e.data],
+            Artifact::Policy(p) => p.encoder.iter().chain(std::iter::once(&p.data)).collect(),
+        }
+    }
+}
+
+/// The cells of a sweep and every artifact they need.
+#[derive(Debug)]
+pub struct Plan {
+    /// Sorted, so that the shard slices and the reports are deterministic.
+    pub cells: Vec<Cell>,
+    artifacts: BTreeMap<String, Artifact>,
+    policies: BTreeMap<Cell, String>,
+    human_grasp: String,
+    latent_encoder: Option<String>,
+}
+
+impl Plan {
+    pub fn new(config: &SweepConfig) -> Self {
+        let mut cells = BTreeSet::new();
+        let in_distribution = config.objects[0];
+        for &method in &config.methods {
+            for &demos in &config.robot_demos {
+                cells.insert(Cell { method, tactile: false, task: Task::Grasp, object: in_distribution, demos });
+            }
+            for &object in &config.objects {
+                let demos = config.generalization_demos;
+                cells.insert(Cell { method, tactile: false, task: Task::Grasp, object, demos });
+            }
+        }
+        if config.tactile_ablation {
+            for (task, object) in [(Task::Grasp, in_distribution), (Task::Peg, Object::Peg)] {
+                for tactile in [false, true] {
+                    for &demos in &config.ablation_demos {
+                        cells.insert(Cell { method: Method::DpJif, tactile, task, object, demos });
+                    }
+                }
+            }
+        }
+        let mut artifacts = BTreeMap::new();
+        let mut add = |artifact: Artifact| {
+            let hash = artifact.hash();
+            artifacts.entry(hash.clone()).or_insert(artifact);
+            hash
+        };
+        let demos = |style, task, objects: Vec<Object>, per_object| {
+            Artifact::Demos(DemosKey {
+                style,
+                task,
+                objects,
+                per_object,
+                seed: config.seed,
+                image_size: config.image_size,
+            })
+        };
+        let human_grasp =
+            add(demos(DemoStyle::Human, Task::Grasp, config.objects.clone(), config.human_demos_per_object));
+        let human_peg = add(demos(DemoStyle::Human, Task::Peg, vec![Object::Peg], config.human_peg_demos));
+        let robot_grasp =
+            add(demos(DemoStyle::Teleop, Task::Grasp, vec![in_distribution], config.robot_demos_needed(Task::Grasp)));
+        let robot_peg =
+            add(demos(DemoStyle::Teleop, Task::Peg, vec![Object::Peg], config.robot_demos_needed(Task::Peg)));
+        let mut encoder = |method: &str, data: &String, tactile: bool| {
+            add(Artifact::Encoder(EncoderKey {
+                method: method.to_owned(),
+                data: data.clone(),
+                tactile,
+                steps: config.pretrain_steps,
+                batch: config.pretrain_batch,
+                lr: config.pretrain_lr,
+                seed: config.seed,
+                model: config.model,
+            }))
+        };
+        let mut encoders = BTreeMap::new();
+        for cell in &cells {
+            let human = if cell.task == Task::Peg { &human_peg } else { &human_grasp };
+            let id = match cell.method {
+                Method::Dp => None,
+                Method::DpTcl => Some(encoder("tcl", human, cell.tactile)),
+                Method::DpJif => Some(encoder("jif", human, cell.tactile)),
+            };
+            encoders.insert(cell.clone(), id);
+        }
+        let latent_encoder = config.methods.contains(&Method::DpJif).then(|| encoder("jif", &human_grasp, false));
+        let mut policies = BTreeMap::new();
+        for cell in &cells {
+            let data = if cell.task == Task::Peg { &robot_peg } else { &robot_grasp };
+            let touch = if cell.tactile { " + touch" } else { "" };
+            let key = PolicyKey {
+                label: format!("{}{touch} {} x{}", cell.method.label(), cell.task, cell.demos),
+                encoder: encoders[cell].clone(),
+                data: data.clone(),
+                demos: cell.demos,
+                tactile: cell.tactile,
+                steps: config.train_steps,
+                batch: config.train_batch,
+                lr: config.train_lr,
+                seed: config.seed,
+                model: config.model,
+            };
+            policies.insert(cell.clone(), add(Artifact::Policy(key)));
+        }
+        Self { cells: cells.into_iter().collect(), artifacts, policies, human_grasp, latent_encoder }
+    }
+
+    pub fn artifact(&self, id: &str) -> Result<&Artifact> {
+        self.artifacts.get(id).with_context(|| format!("no artifact {id} in the plan"))
+    }
+
+    /// The policy a cell evaluates.
+    pub fn policy_of(&self, cell: &Cell) -> String {
+        self.policies.get(cell).cloned().unwrap_or_default()
+    }
+
+    /// An artifact and everything it is made from, dependencies first.
+    pub fn lineage(&self, id: &str) -> Result<Vec<&Artifact>> {
+        let artifact = self.artifact(id)?;
+        let mut chain = Vec::new();
+        for parent in artifact.parents() {
+            for a in self.lineage(parent)? {
+                if !chain.contains(&a) {
+                    chain.push(a);
+                }
+            }
+        }
+        chain.push(artifact);
+        Ok(chain)
+    }
+
+    pub fn human_grasp_data(&self) -> String {
+        self.human_grasp.clone()
+    }
+
+    /// The JIF encoder (no touch, grasp human demos) whose latents the latent figure shows.
+    pub fn latent_encoder(&self) -> Option<String> {
+        self.latent_encoder.clone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sweep::config::Preset;
+
+    #[test]
+    fn cells_are_shared_between_figures_and_artifacts_change_with_their_config() {
+        let config = SweepConfig::preset(Preset::Quick);
+        let plan = Plan::new(&config);
+        // Curve: 3 methods x 5 counts; table: 3 x 4 more objects; ablation: 2 tasks x 2 touch
+        // conditions x 1 count, less the grasp cell without touch already in the curve.
+        assert_eq!(plan.cells.len(), 15 + 12 + 3);
+        let cell = &plan.cells[0];
+        let lineage = plan.lineage(&plan.policy_of(cell)).expect("lineage");
+        assert!(lineage.windows(2).all(|w| w[0].stage() <= w[1].stage()));
+        let other = Plan::new(&SweepConfig { train_steps: 301, ..config.clone() });
+        assert_ne!(plan.policy_of(cell), other.policy_of(cell), "a changed config is never served a stale policy");
+        let same_encoder =
+            |p: &Plan| p.lineage(&p.policy_of(cell)).expect("l").iter().map(|a| a.hash()).collect::<Vec<_>>();
+        assert_eq!(
+            same_encoder(&plan)[..same_encoder(&plan).len() - 1],
+            same_encoder(&other)[..same_encoder(&other).len() - 1]
+        );
+    }
+}

@@ -1,0 +1,349 @@
+//! `harness sweep`: the paper's experiments end to end. Demos, pre-trained encoders and policies
+//! are cached by a hash of the config that made them; every finished evaluation cell is written
+//! atomically, so a killed sweep started again redoes no finished cell. `--shard I/N` runs a
+//! deterministic slice of the cells; `harness aggregate` merges the slices.
+
+pub mod config;
+mod grid;
+mod latents;
+mod plots;
+pub mod report;
+
+use crate::eval::{EvalPlan, Trial, evaluate};
+use crate::train::{Preset as ModelPreset, TrainPlan, train};
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use config::{ModelSize, Preset, SweepConfig};
+use datasets::Dataset;
+use grid::{Artifact, Cell, Plan};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    #[arg(long, value_enum, default_value = "quick")]
+    preset: Preset,
+    /// A TOML file overriding any field of the preset (it may name its own `preset`).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Results folder (default: a fresh folder under reports/runs/). Run the same command with the
+    /// same --out to resume.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Where demos, encoders and policies are cached, by a hash of their config.
+    #[arg(long, default_value = "reports/cache")]
+    cache: PathBuf,
+    /// Run only slice I of N (0-based) of the evaluation cells; merge with `harness aggregate`.
+    #[arg(long, value_name = "I/N")]
+    shard: Option<Shard>,
+}
+
+/// A deterministic slice of the grid: cells whose index is `index` modulo `count`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (i, n) = s.split_once('/').ok_or_else(|| format!("shard `{s}` is not I/N"))?;
+        let index = i.trim().parse().map_err(|_| format!("shard index `{i}` is not a number"))?;
+        let count = n.trim().parse().map_err(|_| format!("shard count `{n}` is not a number"))?;
+        if count == 0 || index >= count {
+            return Err(format!("shard {index}/{count}: the index must be below the count"));
+        }
+        Ok(Self { index, count })
+    }
+}
+
+/// One evaluated cell, as written to `cells/<id>.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellResult {
+    pub cell: Cell,
+    pub trials: Vec<TrialRecord>,
+}
+
+/// A trial row as stored.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrialRecord {
+    pub trial: u64,
+    pub seed: u64,
+    pub success: bool,
+    pub steps: usize,
+    pub failure: Option<String>,
+}
+
+impl From<&Trial> for TrialRecord {
+    fn from(t: &Trial) -> Self {
+        Self {
+            trial: t.trial,
+            seed: t.seed,
+            success: t.success,
+            steps: t.steps,
+            failure: t.failure.map(|f| f.name().to_owned()),
+        }
+    }
+}
+
+/// Wall time of each stage, in seconds, summed over the invocations that ran it.
+pub type Timings = BTreeMap<String, f64>;
+
+fn bar(len: u64, stage: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{spinner}} {stage:<9} [{{bar:30}}] {{pos}}/{{len}} elapsed {{elapsed}} eta {{eta}} {{msg}}"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+fn path_arg(path: &Path) -> Result<&str> {
+    path.to_str().with_context(|| format!("{} is not UTF-8", path.display()))
+}
+
+/// Makes one cached artifact unless it is already complete.
+fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) -> Result<()> {
+    let dir = artifact.dir(cache);
+    if artifact.is_complete(cache) {
+        return Ok(());
+    }
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    scenarios::write_atomically(&dir.join("key.json"), &serde_json::to_vec_pretty(&artifact.key_json())?)?;
+    let threads = config.threads.to_string();
+    match artifact {
+        Artifact::Demos(d) => {
+            let objects = d.objects.iter().map(|o| o.name()).collect::<Vec<_>>().join(",");
+            crate::run([
+                "harness",
+                "demos",
+                "--style",
+                d.style.name(),
+                "--task",
+                d.task.name(),
+                "--objects",
+                &objects,
+                "--per-object",
+                &d.per_object.to_string(),
+                "--seed",
+                &d.seed.to_string(),
+                "--image-size",
+                &d.image_size.to_string(),
+                "--threads",
+                &threads,
+                "--out",
+                path_arg(&dir)?,
+            ])
+        }
+        Artifact::Encoder(e) => {
+            let data = plan.artifact(&e.data)?.dir(cache);
+            let mut args = vec![
+                "harness".to_owned(),
+                "pretrain".into(),
+                "--method".into(),
+                e.method.clone(),
+                "--data".into(),
+                path_arg(&data)?.into(),
+                "--steps".into(),
+                e.steps.to_string(),
+                "--batch".into(),
+                e.batch.to_string(),
+                "--lr".into(),
+                e.lr.to_string(),
+                "--seed".into(),
+                e.seed.to_string(),
+                "--preset".into(),
+                if e.model == ModelSize::Paper { "paper".into() } else { "small".into() },
+                "--out".into(),
+                path_arg(&dir)?.into(),
+            ];
+            if !e.tactile {
+                args.push("--no-tactile".into());
+            }
+            crate::run(args)
+        }
+        Artifact::Policy(p) => {
+            let data = Dataset::open(&plan.artifact(&p.data)?.dir(cache))?;
+            let encoder = p.encoder.as_ref().map(|e| plan.artifact(e).map(|a| a.dir(cache))).transpose()?;
+            let train_plan = TrainPlan {
+                encoder,
+                fine_tune: false,
+                init_weights: None,
+                preset: if p.model == ModelSize::Paper { ModelPreset::Paper } else { ModelPreset::Small },
+                tactile: p.tactile,
+                steps: p.steps,
+                batch: p.batch,
+                lr: p.lr,
+                seed: p.seed,
+                checkpoint_every: (p.steps / 4).max(1),
+            };
+            train(&train_plan, &data, p.demos, &dir, &format!("train {}", p.label))
+        }
+    }
+}
+
+fn read_cell(path: &Path) -> Option<CellResult> {
+    serde_json::from_slice(&std::fs::read(path).ok()?).ok()
+}
+
+/// Runs the plan's stages for the cells of `shard` into `out`.
+fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard>) -> Result<()> {
+    let plan = Plan::new(config);
+    let cells: Vec<&Cell> = plan
+        .cells
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| shard.is_none_or(|s| i % s.count == s.index))
+        .map(|(_, c)| c)
+        .collect();
+    let cells_dir = out.join("cells");
+    std::fs::create_dir_all(&cells_dir).with_context(|| format!("creating {}", cells_dir.display()))?;
+    let pending: Vec<&Cell> =
+        cells.iter().copied().filter(|c| read_cell(&cells_dir.join(c.file_name())).is_none()).collect();
+    println!(
+        "sweep {:?}: {} cells ({} in this shard, {} to evaluate); results in {}",
+        config.preset,
+        plan.cells.len(),
+        cells.len(),
+        pending.len(),
+        out.display()
+    );
+    let mut timings: Timings =
+        std::fs::read(out.join("timings.json")).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
+    let save_timings = |timings: &Timings| -> Result<()> {
+        Ok(scenarios::write_atomically(&out.join("timings.json"), &serde_json::to_vec_pretty(timings)?)?)
+    };
+
+    // The artifacts the pending cells need (and the latent figure's encoder), in stage order.
+    let mut needed: Vec<&Artifact> = Vec::new();
+    for cell in &pending {
+        for artifact in plan.lineage(&plan.policy_of(cell))? {
+            if !needed.contains(&artifact) {
+                needed.push(artifact);
+            }
+        }
+    }
+    let latent_encoder = plan.latent_encoder();
+    if let Some(encoder) = &latent_encoder
+        && !out.join("latents.png").exists()
+        && shard.is_none_or(|s| s.index == 0)
+    {
+        for artifact in plan.lineage(encoder)? {
+            if !needed.contains(&artifact) {
+                needed.push(artifact);
+            }
+        }
+    }
+    for (stage, kind) in [("demos", 0), ("pretrain", 1), ("train", 2)] {
+        let items: Vec<&&Artifact> = needed.iter().filter(|a| a.stage() == kind).collect();
+        if items.is_empty() {
+            continue;
+        }
+        let started = Instant::now();
+        let stage_bar = bar(items.len() as u64, stage);
+        for artifact in items {
+            stage_bar.set_message(artifact.label());
+            make(artifact, config, cache, &plan)?;
+            stage_bar.inc(1);
+        }
+        stage_bar.finish_and_clear();
+        *timings.entry(stage.to_owned()).or_default() += started.elapsed().as_secs_f64();
+        save_timings(&timings)?;
+    }
+
+    if let Some(encoder) = &latent_encoder
+        && !out.join("latents.png").exists()
+        && shard.is_none_or(|s| s.index == 0)
+    {
+        let started = Instant::now();
+        let human = plan.artifact(&plan.human_grasp_data())?.dir(cache);
+        latents::figure(&plan.artifact(encoder)?.dir(cache), &human, &config.objects, out)?;
+        *timings.entry("latents".to_owned()).or_default() += started.elapsed().as_secs_f64();
+        save_timings(&timings)?;
+    }
+
+    if !pending.is_empty() {
+        let started = Instant::now();
+        let total_trials = pending.len() as u64 * config.trials;
+        let eval_bar = bar(total_trials, "eval");
+        for cell in &pending {
+            eval_bar.set_message(cell.id());
+            let policy = plan.artifact(&plan.policy_of(cell))?.dir(cache);
+            let eval = EvalPlan {
+                policy,
+                task: cell.task,
+                object: cell.object,
+                trials: config.trials,
+                seed: config.seed,
+                gifs: config.gifs_per_cell,
+                gif_dir: (config.gifs_per_cell > 0).then(|| out.join("gifs").join(cell.id())),
+                threads: config.threads,
+            };
+            let trials = evaluate(&eval, &eval_bar)?;
+            let result = CellResult { cell: (*cell).clone(), trials: trials.iter().map(TrialRecord::from).collect() };
+            scenarios::write_atomically(&cells_dir.join(cell.file_name()), &serde_json::to_vec_pretty(&result)?)?;
+        }
+        eval_bar.finish_and_clear();
+        *timings.entry("eval".to_owned()).or_default() += started.elapsed().as_secs_f64();
+        save_timings(&timings)?;
+    }
+    Ok(())
+}
+
+pub fn run(args: SweepArgs) -> Result<()> {
+    let config = match &args.config {
+        Some(file) => {
+            let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+            SweepConfig::from_toml(&text, args.preset).with_context(|| format!("in {}", file.display()))?
+        }
+        None => SweepConfig::preset(args.preset),
+    };
+    config.validate()?;
+    let out = match args.out {
+        Some(out) => out,
+        None => {
+            let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+            PathBuf::from(format!("reports/runs/{:?}-{stamp}", config.preset).to_lowercase())
+        }
+    };
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let resolved = toml::to_string(&config)?;
+    let config_path = out.join("config.toml");
+    if let Ok(previous) = std::fs::read_to_string(&config_path)
+        && previous != resolved
+    {
+        bail!("{} holds results of another config ({}); use a fresh --out", out.display(), config_path.display());
+    }
+    scenarios::write_atomically(&config_path, resolved.as_bytes())?;
+    let started = Instant::now();
+    run_sweep(&config, &args.cache, &out, args.shard)?;
+    if args.shard.is_none() {
+        report::write(&[out.clone()], &out)?;
+        println!("sweep done in {:.0} s: {}/report.md", started.elapsed().as_secs_f64(), out.display());
+    } else {
+        println!("shard done in {:.0} s; merge the shards with `harness aggregate`", started.elapsed().as_secs_f64());
+    }
+    Ok(())
+}
+
+/// `harness aggregate DIR... --out DIR`.
+#[derive(Debug, Args)]
+pub struct AggregateArgs {
+    /// Result folders of the shards (each made by `harness sweep --shard I/N` with one config).
+    #[arg(required = true)]
+    dirs: Vec<PathBuf>,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn aggregate(args: AggregateArgs) -> Result<()> {
+    report::write(&args.dirs, &args.out)?;
+    println!("wrote {}/report.md", args.out.display());
+    Ok(())
+}

@@ -1,0 +1,316 @@
+//! The sweep's report, built from finished cells alone: trials.csv, summary.csv, the figures,
+//! generalization.md and report.md. One sweep folder or several shards give the same files.
+
+use super::config::{Method, SweepConfig};
+use super::grid::{Cell, Plan};
+use super::plots::{Panel, Series, write_figure};
+use super::{CellResult, Timings};
+use anyhow::{Context, Result, bail};
+use reports::Tally;
+use scenarios::{Object, Task};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// The paper's real-robot Table I (success rates in %, 16 trials, 50 robot demos).
+const PAPER_TABLE: [(&str, [f64; 5]); 3] = [
+    ("DP", [25.0, 37.5, 43.8, 12.5, 31.3]),
+    ("DP + TCL", [56.3, 62.5, 62.5, 50.0, 56.3]),
+    ("DP + JIF", [68.8, 68.8, 68.8, 50.0, 43.8]),
+];
+const PAPER_OBJECTS: [Object; 5] =
+    [Object::Eggplant, Object::Banana, Object::Lego, Object::Screwdriver, Object::Hammer];
+
+pub const SUMMARY_HEADER: &str = "method,tactile,task,object,demos,successes,trials,rate,wilson_low,wilson_high";
+
+fn tally(result: &CellResult) -> Tally {
+    Tally::new(result.trials.iter().filter(|t| t.success).count() as u32, result.trials.len() as u32)
+}
+
+fn cell_columns(cell: &Cell) -> String {
+    format!("{},{},{},{},{}", cell.method, u8::from(cell.tactile), cell.task, cell.object, cell.demos)
+}
+
+/// The finished cells of `dirs`, which must come from one config.
+pub fn read_cells(dirs: &[PathBuf]) -> Result<(SweepConfig, BTreeMap<Cell, CellResult>)> {
+    let Some(first) = dirs.first() else { bail!("no result folders given") };
+    let config_text = std::fs::read_to_string(first.join("config.toml"))
+        .with_context(|| format!("{} is not a sweep folder (no config.toml)", first.display()))?;
+    let mut cells = BTreeMap::new();
+    for dir in dirs {
+        let text = std::fs::read_to_string(dir.join("config.toml"))
+            .with_context(|| format!("{} is not a sweep folder (no config.toml)", dir.display()))?;
+        if text != config_text {
+            bail!("{} was run with another config than {}", dir.display(), first.display());
+        }
+        let cells_dir = dir.join("cells");
+        let Ok(entries) = std::fs::read_dir(&cells_dir) else { continue };
+        for entry in entries {
+            let path = entry?.path();
+            if path.extension().is_none_or(|e| e != "json") {
+                continue;
+            }
+            let result: CellResult = serde_json::from_slice(&std::fs::read(&path)?)
+                .with_context(|| format!("{} is not a cell result", path.display()))?;
+            if let Some(existing) = cells.get(&result.cell)
+                && existing != &result
+            {
+                bail!("cell {} differs between result folders", result.cell.id());
+            }
+            cells.insert(result.cell.clone(), result);
+        }
+    }
+    let config = SweepConfig::from_toml(&config_text, super::config::Preset::Quick)?;
+    Ok((config, cells))
+}
+
+fn series_over_demos(cells: &BTreeMap<Cell, CellResult>, name: String, select: impl Fn(&Cell) -> bool) -> Series {
+    let points = cells
+        .iter()
+        .filter(|(c, _)| select(c))
+        .map(|(c, r)| {
+            let t = tally(r);
+            let (lo, hi) = t.wilson95();
+            (c.demos as f64, t.rate(), lo, hi)
+        })
+        .collect();
+    Series { name, points }
+}
+
+fn rate_text(t: Tally) -> String {
+    format!("{:.1}%", 100.0 * t.rate())
+}
+
+/// The generalization table in the paper's layout, best rate per column in bold.
+fn generalization_md(config: &SweepConfig, cells: &BTreeMap<Cell, CellResult>) -> String {
+    let mut md = String::from("# Object generalization\n\n");
+    let _ = writeln!(
+        md,
+        "Success rate of each method's policy trained on {} robot demos of the {}, evaluated on every object ({} trials a cell).\n",
+        config.generalization_demos, config.objects[0], config.trials
+    );
+    let header: Vec<String> = config.objects.iter().map(|o| o.to_string()).collect();
+    let _ = writeln!(md, "| Method | {} |", header.join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(header.len()));
+    let lookup = |method: Method, object: Object| {
+        let cell = Cell { method, tactile: false, task: Task::Grasp, object, demos: config.generalization_demos };
+        cells.get(&cell).map(tally)
+    };
+    let best: Vec<Option<f64>> = config
+        .objects
+        .iter()
+        .map(|&o| config.methods.iter().filter_map(|&m| lookup(m, o).map(|t| t.rate())).reduce(f64::max))
+        .collect();
+    for &method in &config.methods {
+        let row: Vec<String> = config
+            .objects
+            .iter()
+            .zip(&best)
+            .map(|(&o, best)| match lookup(method, o) {
+                Some(t) if Some(t.rate()) == *best => format!("**{}** ({}/{})", rate_text(t), t.successes, t.trials),
+                Some(t) => format!("{} ({}/{})", rate_text(t), t.successes, t.trials),
+                None => "missing".to_owned(),
+            })
+            .collect();
+        let _ = writeln!(md, "| {} | {} |", method.label(), row.join(" | "));
+    }
+    md.push_str("\nThe paper's real-robot Table I (50 robot demos) for comparison:\n\n");
+    let names: Vec<String> = PAPER_OBJECTS.iter().map(|o| o.to_string()).collect();
+    let _ = writeln!(md, "| Method | {} |", names.join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(names.len()));
+    for (method, rates) in PAPER_TABLE {
+        let row: Vec<String> = rates.iter().map(|r| format!("{r:.1}%")).collect();
+        let _ = writeln!(md, "| {method} | {} |", row.join(" | "));
+    }
+    md
+}
+
+fn copy_if_missing(from: &Path, to: &Path) -> Result<()> {
+    if from != to && from.exists() && !to.exists() {
+        if let Some(parent) = to.parent() {
+            std::fs::create_dir_all(parent)?;
+        }
+        std::fs::copy(from, to).with_context(|| format!("copying {}", from.display()))?;
+    }
+    Ok(())
+}
+
+/// Writes the report of the cells in `dirs` into `out`.
+pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
+    let (config, cells) = read_cells(dirs)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let plan = Plan::new(&config);
+    let missing: Vec<String> = plan.cells.iter().filter(|c| !cells.contains_key(c)).map(Cell::id).collect();
+
+    let mut trials = String::from("method,tactile,task,object,demos,trial,seed,success,steps,failure\n");
+    let mut summary = format!("{SUMMARY_HEADER}\n");
+    for (cell, result) in &cells {
+        for t in &result.trials {
+            let failure = t.failure.as_deref().unwrap_or("");
+            let _ = writeln!(
+                trials,
+                "{},{},{},{},{},{failure}",
+                cell_columns(cell),
+                t.trial,
+                t.seed,
+                u8::from(t.success),
+                t.steps
+            );
+        }
+        let t = tally(result);
+        let (lo, hi) = t.wilson95();
+        let _ =
+            writeln!(summary, "{},{},{},{:.4},{lo:.4},{hi:.4}", cell_columns(cell), t.successes, t.trials, t.rate());
+    }
+    scenarios::write_atomically(&out.join("trials.csv"), trials.as_bytes())?;
+    scenarios::write_atomically(&out.join("summary.csv"), summary.as_bytes())?;
+
+    let in_distribution = config.objects[0];
+    let curve: Vec<Series> = config
+        .methods
+        .iter()
+        .map(|&m| {
+            series_over_demos(&cells, m.label().to_owned(), |c| {
+                c.method == m
+                    && !c.tactile
+                    && c.task == Task::Grasp
+                    && c.object == in_distribution
+                    && config.robot_demos.contains(&c.demos)
+            })
+        })
+        .collect();
+    write_figure(
+        &out.join("success_vs_demos"),
+        &[Panel { title: format!("Grasping the {in_distribution}"), x_label: "robot demos".into(), series: curve }],
+    )?;
+    scenarios::write_atomically(&out.join("generalization.md"), generalization_md(&config, &cells).as_bytes())?;
+    if config.tactile_ablation {
+        let panels: Vec<Panel> = [(Task::Grasp, in_distribution), (Task::Peg, Object::Peg)]
+            .into_iter()
+            .map(|(task, object)| {
+                let series = [(false, "no tactile"), (true, "human + robot tactile")]
+                    .into_iter()
+                    .map(|(tactile, name)| {
+                        series_over_demos(&cells, name.to_owned(), |c| {
+                            c.method == Method::DpJif
+                                && c.tactile == tactile
+                                && c.task == task
+                                && c.object == object
+                                && config.ablation_demos.contains(&c.demos)
+                        })
+                    })
+                    .collect();
+                Panel { title: format!("DP + JIF, {task}"), x_label: "robot demos".into(), series }
+            })
+            .collect();
+        write_figure(&out.join("tactile"), &panels)?;
+    }
+
+    let mut timings: Timings = BTreeMap::new();
+    for dir in dirs {
+        copy_if_missing(&dir.join("latents.png"), &out.join("latents.png"))?;
+        copy_if_missing(&dir.join("latents.csv"), &out.join("latents.csv"))?;
+        copy_if_missing(&dir.join("config.toml"), &out.join("config.toml"))?;
+        for cell in cells.keys() {
+            for trial in 0..config.gifs_per_cell {
+                let gif = Path::new("gifs").join(cell.id()).join(format!("trial_{trial}.gif"));
+                copy_if_missing(&dir.join(&gif), &out.join(&gif))?;
+            }
+        }
+        let shard: Timings = std::fs::read(dir.join("timings.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok())
+            .unwrap_or_default();
+        for (stage, seconds) in shard {
+            *timings.entry(stage).or_default() += seconds;
+        }
+    }
+    let report = report_md(&config, &cells, &missing, &timings, out);
+    Ok(scenarios::write_atomically(&out.join("report.md"), report.as_bytes())?)
+}
+
+fn report_md(
+    config: &SweepConfig,
+    cells: &BTreeMap<Cell, CellResult>,
+    missing: &[String],
+    timings: &Timings,
+    out: &Path,
+) -> String {
+    let mut md = format!("# JIF bench sweep ({:?} preset)\n\n", config.preset);
+    let _ = writeln!(
+        md,
+        "JIF bench {} (candle 0.11.1, MuJoCo 3.17.0). {} cells, {} trials each; evaluation seeds are \
+         `episode_seed(eval, {}, object, trial)`, disjoint from demo and training seeds; every row of \
+         trials.csv records its seed.\n",
+        env!("CARGO_PKG_VERSION"),
+        cells.len(),
+        config.trials,
+        config.seed
+    );
+    if !missing.is_empty() {
+        let _ = writeln!(md, "**Missing cells** ({}): {}\n", missing.len(), missing.join(", "));
+    }
+    md.push_str("## Success rate against robot demos\n\n![success vs demos](success_vs_demos.png)\n\n");
+    md.push_str("| Method | demos | successes | rate | 95% Wilson interval |\n|---|---|---|---|---|\n");
+    for (cell, result) in cells {
+        if cell.tactile || cell.task != Task::Grasp || cell.object != config.objects[0] {
+            continue;
+        }
+        let t = tally(result);
+        let (lo, hi) = t.wilson95();
+        let _ = writeln!(
+            md,
+            "| {} | {} | {}/{} | {:.1}% | {:.1}-{:.1}% |",
+            cell.method.label(),
+            cell.demos,
+            t.successes,
+            t.trials,
+            100.0 * t.rate(),
+            100.0 * lo,
+            100.0 * hi
+        );
+    }
+    md.push('\n');
+    md.push_str(&generalization_md(config, cells).replacen("# Object generalization", "## Object generalization", 1));
+    if config.tactile_ablation {
+        md.push_str("\n## Tactile ablation\n\n![tactile](tactile.png)\n\n");
+        md.push_str("| Task | touch | demos | successes | rate |\n|---|---|---|---|---|\n");
+        for (cell, result) in
+            cells.iter().filter(|(c, _)| c.method == Method::DpJif && config.ablation_demos.contains(&c.demos))
+        {
+            if cell.task == Task::Grasp && cell.object != config.objects[0] {
+                continue;
+            }
+            let t = tally(result);
+            let touch = if cell.tactile { "human + robot" } else { "none" };
+            let _ = writeln!(
+                md,
+                "| {} | {touch} | {} | {}/{} | {:.1}% |",
+                cell.task,
+                cell.demos,
+                t.successes,
+                t.trials,
+                100.0 * t.rate()
+            );
+        }
+    }
+    if out.join("latents.png").exists() {
+        md.push_str(
+            "\n## Latent space\n\nJIF latents of two human demos per object, PCA to 2D.\n\n![latents](latents.png)\n",
+        );
+    }
+    let failures: BTreeMap<String, usize> = cells
+        .values()
+        .flat_map(|r| r.trials.iter().filter_map(|t| t.failure.clone()))
+        .fold(BTreeMap::new(), |mut m, f| {
+            *m.entry(f).or_default() += 1;
+            m
+        });
+    let _ = writeln!(md, "\n## Failures\n\n{failures:?} (rollout GIFs under gifs/<cell>/)\n");
+    md.push_str("## Wall time per stage\n\n| stage | seconds |\n|---|---|\n");
+    for (stage, seconds) in timings {
+        let _ = writeln!(md, "| {stage} | {seconds:.0} |");
+    }
+    let _ = writeln!(md, "\n## Config\n\n```toml\n{}```", toml::to_string(config).unwrap_or_default());
+    md
+}
