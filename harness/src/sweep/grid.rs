@@ -290,7 +290,7 @@ mod tests {
         let cell = &plan.cells[0];
         let lineage = plan.lineage(&plan.policy_of(cell)).expect("lineage");
         assert!(lineage.windows(2).all(|w| w[0].stage() <= w[1].stage()));
-        let other = Plan::new(&SweepConfig { train_steps: 301, ..config.clone() });
+        let other = Plan::new(&SweepConfig { train_steps: 501, ..config.clone() });
         assert_ne!(plan.policy_of(cell), other.policy_of(cell), "a changed config is never served a stale policy");
         let same_encoder =
             |p: &Plan| p.lineage(&p.policy_of(cell)).expect("l").iter().map(|a| a.hash()).collect::<Vec<_>>();

@@ -1,0 +1,131 @@
+//! The smoke sweep end to end, as CI and users run it: every output, kill and resume, shards
+//! aggregated, the regression check, and configs refused before any work.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+fn sweep(out: &Path, cache: &Path, extra: &[&str]) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_harness"));
+    cmd.args(["sweep", "--preset", "smoke", "--out"])
+        .arg(out)
+        .arg("--cache")
+        .arg(cache)
+        .args(extra)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped());
+    cmd
+}
+
+fn succeeds(mut cmd: Command) {
+    let output = cmd.output().expect("run harness");
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+}
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+fn harness(args: &[&str]) -> Result<(), String> {
+    harness::run(std::iter::once("harness").chain(args.iter().copied())).map_err(|e| format!("{e:#}"))
+}
+
+#[test]
+fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_to_the_same_results() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let (cache, straight) = (tmp.path().join("cache"), tmp.path().join("straight"));
+    succeeds(sweep(&straight, &cache, &[]));
+    for file in [
+        "trials.csv",
+        "summary.csv",
+        "success_vs_demos.svg",
+        "success_vs_demos.png",
+        "generalization.md",
+        "tactile.svg",
+        "tactile.png",
+        "latents.png",
+        "report.md",
+        "config.toml",
+        "gifs/dp_jif-notouch-grasp-eggplant-1/trial_0.gif",
+    ] {
+        assert!(straight.join(file).is_file(), "{file} is written");
+    }
+    let trials = read(&straight.join("trials.csv"));
+    // 13 cells of 2 trials: the curve (3 methods x 2 counts), the object table (3 methods x
+    // lego), the ablation (grasp and peg, with and without touch), shared cells counted once.
+    assert_eq!(trials.lines().count(), 1 + 13 * 2, "{trials}");
+    assert!(trials.lines().skip(1).all(|l| l.split(',').count() == 10), "{trials}");
+    let summary = read(&straight.join("summary.csv"));
+    assert!(summary.contains("dp_jif,1,peg,peg,2,"), "{summary}");
+    let report = read(&straight.join("report.md"));
+    assert!(report.contains("68.8%") && report.contains("## Wall time per stage"), "{report}");
+    let svg = read(&straight.join("success_vs_demos.svg"));
+    assert!(svg.contains("DP + JIF") && svg.contains("robot demos"), "the legend and axis are text in the SVG");
+
+    // Killed during training, started again: the same trials and summary.
+    let (cache2, killed) = (tmp.path().join("cache2"), tmp.path().join("killed"));
+    let mut child = sweep(&killed, &cache2, &[]).stderr(std::process::Stdio::null()).spawn().expect("spawn");
+    let deadline = Instant::now() + Duration::from_secs(300);
+    let policies = cache2.join("policies");
+    while std::fs::read_dir(&policies).map_or(0, |d| d.count()) < 2 && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().expect("kill");
+    child.wait().expect("wait");
+    assert!(!killed.join("report.md").exists(), "the kill came before the end");
+    succeeds(sweep(&killed, &cache2, &[]));
+    assert_eq!(read(&killed.join("trials.csv")), trials);
+    assert_eq!(read(&killed.join("summary.csv")), summary);
+
+    // Two shards on the warm cache, aggregated: the same files as one unsharded run.
+    let shards: Vec<_> = (0..2).map(|i| tmp.path().join(format!("shard{i}"))).collect();
+    for (i, dir) in shards.iter().enumerate() {
+        succeeds(sweep(dir, &cache, &["--shard", &format!("{i}/2")]));
+        assert!(!dir.join("report.md").exists(), "a shard writes no report");
+    }
+    let merged = tmp.path().join("merged");
+    let dirs: Vec<&str> = shards.iter().map(|d| d.to_str().expect("utf-8")).collect();
+    harness(&["aggregate", dirs[0], dirs[1], "--out", merged.to_str().expect("utf-8")]).expect("aggregate");
+    for file in ["trials.csv", "summary.csv", "generalization.md"] {
+        assert_eq!(read(&merged.join(file)), read(&straight.join(file)), "{file}");
+    }
+
+    // The regression check: identical results pass; a planted drop and a missing cell fail.
+    let (base, new) = (straight.to_str().expect("utf-8"), merged.to_str().expect("utf-8"));
+    harness(&["compare", base, new]).expect("identical results pass");
+    let planted = tmp.path().join("planted");
+    std::fs::create_dir_all(&planted).expect("dir");
+    let strong = summary.replacen("dp_jif,0,grasp,eggplant,1,0,2,", "dp_jif,0,grasp,eggplant,1,15,15,", 1);
+    let weak = summary.replacen("dp_jif,0,grasp,eggplant,1,0,2,", "dp_jif,0,grasp,eggplant,1,3,15,", 1);
+    assert_ne!(strong, summary, "the planted row exists");
+    std::fs::write(planted.join("base.csv"), &strong).expect("write");
+    std::fs::write(planted.join("new.csv"), &weak).expect("write");
+    let p = |name: &str| planted.join(name).to_str().expect("utf-8").to_owned();
+    let err = harness(&["compare", &p("base.csv"), &p("new.csv")]).expect_err("a drop from 15/15 to 3/15 fails");
+    assert!(err.contains("dp_jif,0,grasp,eggplant,1 dropped"), "{err}");
+    let missing: String = summary.lines().filter(|l| !l.starts_with("dp,0,grasp,lego")).map(|l| format!("{l}\n")).collect();
+    std::fs::write(planted.join("missing.csv"), missing).expect("write");
+    let err = harness(&["compare", base, &p("missing.csv")]).expect_err("a missing cell fails");
+    assert!(err.contains("dp,0,grasp,lego,3 is missing"), "{err}");
+}
+
+#[test]
+fn bad_configs_are_refused_before_any_work() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let out = tmp.path().join("out");
+    for (text, expected) in [
+        ("trials = 0\n", "`trials` must be at least 1"),
+        ("robot_demo = [1]\n", "unknown config key `robot_demo`"),
+        ("objects = [\"teapot\"]\n", "teapot"),
+        ("train_lr = 2.0\n", "`train_lr`"),
+    ] {
+        let file = tmp.path().join("sweep.toml");
+        std::fs::write(&file, text).expect("write");
+        let err = harness(&["sweep", "--config", file.to_str().expect("utf-8"), "--out", out.to_str().expect("utf-8")])
+            .expect_err(text);
+        assert!(err.contains(expected), "{text}: {err}");
+        assert!(!out.exists(), "nothing was started for {text}");
+    }
+    let err = harness(&["sweep", "--preset", "smoke", "--shard", "2/2", "--out", "unused"]).expect_err("bad shard");
+    assert!(err.contains("below the count"), "{err}");
+}
