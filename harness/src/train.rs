@@ -86,6 +86,18 @@ pub fn pretrained_encoder(dir: &Path) -> Result<(EncoderConfig, BTreeMap<String,
     Ok((config, weights))
 }
 
+/// A fingerprint of named weights (names and values), independent of the file they came from.
+fn weights_fingerprint(weights: &BTreeMap<String, candle_core::Tensor>) -> Result<String> {
+    let mut bytes = Vec::new();
+    for (name, tensor) in weights {
+        bytes.extend_from_slice(name.as_bytes());
+        for value in tensor.flatten_all()?.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>()? {
+            bytes.extend_from_slice(&value.to_le_bytes());
+        }
+    }
+    Ok(format!("{:016x}", scenarios::fingerprint(&bytes)))
+}
+
 /// What a training run needs besides its data: the encoder set-up and weights and the sizes.
 #[derive(Debug, Clone)]
 pub struct TrainPlan {
@@ -161,6 +173,7 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
         encoder: setup,
         stats: data.stats(frames.tactile_norm.clone())?,
         image_size: (frames.height, frames.width),
+        encoder_weights: weights.as_ref().map(weights_fingerprint).transpose()?,
         steps: plan.steps,
         batch_size: plan.batch,
         optimizer: policies::optim::AdamWConfig { lr: plan.lr, ..Default::default() },

@@ -103,7 +103,8 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     let p = |name: &str| planted.join(name).to_str().expect("utf-8").to_owned();
     let err = harness(&["compare", &p("base.csv"), &p("new.csv")]).expect_err("a drop from 15/15 to 3/15 fails");
     assert!(err.contains("dp_jif,0,grasp,eggplant,1 dropped"), "{err}");
-    let missing: String = summary.lines().filter(|l| !l.starts_with("dp,0,grasp,lego")).map(|l| format!("{l}\n")).collect();
+    let missing: String =
+        summary.lines().filter(|l| !l.starts_with("dp,0,grasp,lego")).map(|l| format!("{l}\n")).collect();
     std::fs::write(planted.join("missing.csv"), missing).expect("write");
     let err = harness(&["compare", base, &p("missing.csv")]).expect_err("a missing cell fails");
     assert!(err.contains("dp,0,grasp,lego,3 is missing"), "{err}");

@@ -152,6 +152,9 @@ pub struct TrainConfig {
     pub stats: PolicyStats,
     /// `(height, width)` of the camera images, in pixels.
     pub image_size: (usize, usize),
+    /// Fingerprint of the encoder weights the run starts from (pre-trained or `--init-weights`),
+    /// so that a resume with other weights is refused.
+    pub encoder_weights: Option<String>,
     pub steps: u64,
     pub batch_size: usize,
     pub optimizer: AdamWConfig,

@@ -80,6 +80,7 @@ fn config(encoder: EncoderSetup, frames: &dyn FrameSource) -> TrainConfig {
         encoder,
         stats,
         image_size: (16, 16),
+        encoder_weights: None,
         steps: 6,
         batch_size: 4,
         optimizer: policies::optim::AdamWConfig { lr: 1e-3, ..Default::default() },

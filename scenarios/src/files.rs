@@ -16,6 +16,12 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     std::fs::rename(&partial, path)
 }
 
+/// A stable 64-bit fingerprint of `bytes` (FNV-1a): the same on every platform and Rust version,
+/// unlike std's hasher, so it can name cached artifacts and record which weights a run used.
+pub fn fingerprint(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -29,5 +35,11 @@ mod tests {
         assert_eq!(std::fs::read(&path).expect("read"), b"second");
         assert!(!path.with_extension("partial").exists(), "no temporary file is left");
         std::fs::remove_dir_all(&dir).expect("clean up");
+    }
+
+    #[test]
+    fn fingerprint_matches_the_fnv1a_reference_values() {
+        assert_eq!(fingerprint(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(fingerprint(b"a"), 0xaf63_dc4c_8601_ec8c);
     }
 }

@@ -49,7 +49,7 @@ mod seeds;
 mod spec;
 mod success;
 
-pub use files::write_atomically;
+pub use files::{fingerprint, write_atomically};
 pub use names::{DemoStyle, Embodiment, NameError, Object, Phase, Task};
 pub use seeds::{SeedDomain, episode_seed, run_seed, seed_domain};
 pub use spec::{Action, ActionError, ActionSpec, CONTROL_HZ, CameraName, TactileLayout};

@@ -78,11 +78,6 @@ pub enum Artifact {
     Policy(PolicyKey),
 }
 
-/// FNV-1a, 64 bits: stable across Rust versions and platforms, unlike std's hasher.
-fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
-}
-
 impl Artifact {
     /// The key with the code version, as hashed and as written beside the artifact.
     pub fn key_json(&self) -> serde_json::Value {
@@ -90,7 +85,7 @@ impl Artifact {
     }
 
     pub fn hash(&self) -> String {
-        format!("{:016x}", fnv1a(self.key_json().to_string().as_bytes()))
+        format!("{:016x}", scenarios::fingerprint(self.key_json().to_string().as_bytes()))
     }
 
     fn kind(&self) -> &'static str {

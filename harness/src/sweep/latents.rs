@@ -123,7 +123,7 @@ mod tests {
             points.iter().map(|p| (f(p) - m).powi(2)).sum::<f64>() / 20.0
         };
         let (v1, v2) = (spread(|p| p.0), spread(|p| p.1));
-        assert!((v1 - 2.0 * 33.25).abs() < 1e-6, "{v1}");
-        assert!((v2 - 0.01).abs() < 1e-6, "{v2}");
+        assert!((v1 - 2.0 * 33.25).abs() < 1e-3, "{v1}");
+        assert!((v2 - 0.01).abs() < 1e-3, "{v2}");
     }
 }

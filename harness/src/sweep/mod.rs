@@ -324,7 +324,7 @@ pub fn run(args: SweepArgs) -> Result<()> {
     let started = Instant::now();
     run_sweep(&config, &args.cache, &out, args.shard)?;
     if args.shard.is_none() {
-        report::write(&[out.clone()], &out)?;
+        report::write(std::slice::from_ref(&out), &out)?;
         println!("sweep done in {:.0} s: {}/report.md", started.elapsed().as_secs_f64(), out.display());
     } else {
         println!("shard done in {:.0} s; merge the shards with `harness aggregate`", started.elapsed().as_secs_f64());

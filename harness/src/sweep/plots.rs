@@ -113,8 +113,11 @@ pub fn write_figure(stem: &Path, panels: &[Panel]) -> Result<()> {
     Ok(())
 }
 
+/// A titled panel of labelled point groups.
+pub type ScatterPanel = (String, Vec<(String, Vec<(f64, f64)>)>);
+
 /// A scatter plot of labelled 2D points, one colour per label, as a PNG.
-pub fn write_scatter(path: &Path, panels: &[(String, Vec<(String, Vec<(f64, f64)>)>)]) -> Result<()> {
+pub fn write_scatter(path: &Path, panels: &[ScatterPanel]) -> Result<()> {
     register_font();
     let (w, h) = (560 * panels.len().max(1) as u32, 480);
     let mut pixels = vec![0u8; (w * h * 3) as usize];

@@ -1,0 +1,229 @@
+#!/usr/bin/env python3
+"""The peer side of `cargo bench -p policies --bench learning`: the same networks in JAX on the
+CPU, jitted, with AdamW written out (no optax). Prints `name ms` lines like the Rust bench.
+
+Needs `pip install jax`. Run through scripts/bench_learning.sh, which pins both sides to the same
+threads.
+"""
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+rng = np.random.default_rng(0)
+
+
+def median_ms(f, warmup, runs):
+    for _ in range(warmup):
+        jax.block_until_ready(f())
+    samples = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        jax.block_until_ready(f())
+        samples.append((time.perf_counter() - start) * 1000.0)
+    return sorted(samples)[runs // 2]
+
+
+def normal(*shape, std=1.0):
+    return jnp.asarray(rng.normal(0.0, std, shape), jnp.float32)
+
+
+def adamw(params, grads, state, lr, b1=0.95, b2=0.999, eps=1e-8, wd=1e-6):
+    m, v, t = state
+    t = t + 1
+    m = jax.tree.map(lambda m, g: b1 * m + (1 - b1) * g, m, grads)
+    v = jax.tree.map(lambda v, g: b2 * v + (1 - b2) * g * g, v, grads)
+    params = jax.tree.map(
+        lambda p, m, v: p * (1 - lr * wd) - lr * (m / (1 - b1**t)) / (jnp.sqrt(v / (1 - b2**t)) + eps), params, m, v
+    )
+    return params, (m, v, t)
+
+
+def adam_state(params):
+    zeros = jax.tree.map(jnp.zeros_like, params)
+    return (zeros, zeros, 0)
+
+
+def conv2d(x, w, stride, pad):
+    return jax.lax.conv_general_dilated(x, w, (stride, stride), [(pad, pad), (pad, pad)], dimension_numbers=("NCHW", "OIHW", "NCHW"))
+
+
+def conv1d(x, w, b, stride=1, pad=None):
+    k = w.shape[-1]
+    pad = k // 2 if pad is None else pad
+    y = jax.lax.conv_general_dilated(x, w, (stride,), [(pad, pad)], dimension_numbers=("NCH", "OIH", "NCH"))
+    return y + b[None, :, None]
+
+
+def mish(x):
+    return x * jnp.tanh(jax.nn.softplus(x))
+
+
+def group_norm(x, gamma, beta, groups, eps=1e-5):
+    b, c = x.shape[:2]
+    g = x.reshape(b, groups, -1)
+    mean = g.mean(-1, keepdims=True)
+    var = g.var(-1, keepdims=True)
+    x = ((g - mean) / jnp.sqrt(var + eps)).reshape(x.shape)
+    return x * gamma[None, :, None] + beta[None, :, None]
+
+
+def groups_for(c):
+    return next(g for g in (8, 4, 2, 1) if c % g == 0)
+
+
+# The reference CNN: 4 stride-2 convolutions, 32-64-128-128 channels, mean pool, linear head.
+def cnn_params():
+    chans = [3, 32, 64, 128, 128]
+    convs = [normal(o, i, 3, 3, std=(2.0 / (i * 9)) ** 0.5) for i, o in zip(chans, chans[1:])]
+    return {"convs": convs, "head_w": normal(128, 10, std=0.1), "head_b": jnp.zeros(10)}
+
+
+def cnn_loss(p, x, y):
+    for w in p["convs"]:
+        x = jax.nn.relu(conv2d(x, w, 2, 1))
+    x = x.mean((2, 3)) @ p["head_w"] + p["head_b"]
+    return ((x - y) ** 2).mean()
+
+
+# The small diffusion policy's U-Net (down dims 32-64-128, kernel 5, FiLM, step MLP), as ours.
+def conv_block(i, o, k):
+    return {"w": normal(o, i, k, std=(2.0 / (i * k)) ** 0.5), "b": jnp.zeros(o), "g": jnp.ones(o), "beta": jnp.zeros(o)}
+
+
+def res_block(i, o, cond, k):
+    p = {"b1": conv_block(i, o, k), "b2": conv_block(o, o, k), "film_w": normal(cond, 2 * o, std=cond**-0.5), "film_b": jnp.zeros(2 * o)}
+    if i != o:
+        p["skip_w"], p["skip_b"] = normal(o, i, 1, std=i**-0.5), jnp.zeros(o)
+    return p
+
+
+def apply_conv_block(p, x):
+    return mish(group_norm(conv1d(x, p["w"], p["b"]), p["g"], p["beta"], groups_for(p["w"].shape[0])))
+
+
+def apply_res(p, x, cond):
+    h = apply_conv_block(p["b1"], x)
+    film = mish(cond) @ p["film_w"] + p["film_b"]
+    c = h.shape[1]
+    h = h * film[:, :c, None] + film[:, c:, None]
+    h = apply_conv_block(p["b2"], h)
+    skip = conv1d(x, p["skip_w"], p["skip_b"], pad=0) if "skip_w" in p else x
+    return h + skip
+
+
+def unet_params(action_dim, cond_dim, dims=(32, 64, 128), k=5, s=32):
+    cond = s + cond_dim
+    all_dims = [action_dim, *dims]
+    pairs = list(zip(all_dims, all_dims[1:]))
+    p = {"mlp1_w": normal(s, 4 * s, std=s**-0.5), "mlp1_b": jnp.zeros(4 * s), "mlp2_w": normal(4 * s, s, std=(4 * s) ** -0.5), "mlp2_b": jnp.zeros(s)}
+    p["down"] = [
+        {"r1": res_block(i, o, cond, k), "r2": res_block(o, o, cond, k), **({"rs_w": normal(o, o, 3, std=(o * 3) ** -0.5), "rs_b": jnp.zeros(o)} if n + 1 < len(pairs) else {})}
+        for n, (i, o) in enumerate(pairs)
+    ]
+    last = all_dims[-1]
+    p["mid"] = [res_block(last, last, cond, k), res_block(last, last, cond, k)]
+    p["up"] = [
+        {"r1": res_block(o * 2, i, cond, k), "r2": res_block(i, i, cond, k), "rs_w": normal(i, i, 3, std=(i * 3) ** -0.5), "rs_b": jnp.zeros(i)}
+        for (i, o) in reversed(pairs[1:])
+    ]
+    p["final"] = conv_block(dims[0], dims[0], k)
+    p["final_w"], p["final_b"] = normal(action_dim, dims[0], 1, std=dims[0] ** -0.5), jnp.zeros(action_dim)
+    return p
+
+
+def step_embedding(t, dim):
+    half = dim // 2
+    freqs = jnp.exp(-jnp.log(10000.0) * jnp.arange(half) / (half - 1))
+    args = t[:, None] * freqs[None, :]
+    return jnp.concatenate([jnp.sin(args), jnp.cos(args)], -1)
+
+
+def unet(p, sample, t, cond):
+    s = p["mlp2_w"].shape[1]
+    step = mish(step_embedding(t, s) @ p["mlp1_w"] + p["mlp1_b"]) @ p["mlp2_w"] + p["mlp2_b"]
+    cond = jnp.concatenate([step, cond], 1)
+    x = jnp.transpose(sample, (0, 2, 1))
+    skips = []
+    for level in p["down"]:
+        x = apply_res(level["r2"], apply_res(level["r1"], x, cond), cond)
+        skips.append(x)
+        if "rs_w" in level:
+            x = conv1d(x, level["rs_w"], level["rs_b"], stride=2, pad=1)
+    for block in p["mid"]:
+        x = apply_res(block, x, cond)
+    for level in p["up"]:
+        x = jnp.concatenate([x, skips.pop()], 1)
+        x = apply_res(level["r2"], apply_res(level["r1"], x, cond), cond)
+        x = conv1d(jnp.repeat(x, 2, axis=-1), level["rs_w"], level["rs_b"], pad=1)
+    x = conv1d(apply_conv_block(p["final"], x), p["final_w"], p["final_b"], pad=0)
+    return jnp.transpose(x, (0, 2, 1))
+
+
+def main():
+    print(f"# jax {jax.__version__} on {jax.devices()[0].platform}")
+    p = cnn_params()
+    state = adam_state(p)
+    x, y = normal(64, 3, 64, 64), normal(64, 10)
+
+    @jax.jit
+    def cnn_step(p, state, x, y):
+        grads = jax.grad(cnn_loss)(p, x, y)
+        return adamw(p, grads, state, 1e-3)
+
+    holder = [p, state]
+
+    def run_cnn():
+        holder[0], holder[1] = cnn_step(holder[0], holder[1], x, y)
+        return holder[0]["head_b"]
+
+    print(f"cnn_step {median_ms(run_cnn, 2, 7):.2f}")
+
+    cond_dim = 2 * 69 + 2
+    up = unet_params(5, cond_dim)
+    ustate = adam_state(up)
+    alphas = jnp.cos((jnp.arange(101) / 100 + 0.008) / 1.008 * jnp.pi / 2) ** 2
+    alphas_cumprod = alphas[1:] / alphas[0]
+    obs, actions = normal(64, cond_dim), jnp.asarray(rng.uniform(-1, 1, (64, 8, 5)), jnp.float32)
+
+    def policy_loss(p, key):
+        k1, k2 = jax.random.split(key)
+        t = jax.random.randint(k1, (64,), 0, 100)
+        noise = jax.random.normal(k2, actions.shape)
+        a = alphas_cumprod[t][:, None, None]
+        noisy = jnp.sqrt(a) * actions + jnp.sqrt(1 - a) * noise
+        return ((unet(p, noisy, t.astype(jnp.float32), obs) - noise) ** 2).mean()
+
+    @jax.jit
+    def policy_step(p, state, key):
+        grads = jax.grad(policy_loss)(p, key)
+        return adamw(p, grads, state, 1e-4)
+
+    uholder = [up, ustate, jax.random.PRNGKey(0)]
+
+    def run_policy():
+        uholder[2], key = jax.random.split(uholder[2])
+        uholder[0], uholder[1] = policy_step(uholder[0], uholder[1], key)
+        return uholder[0]["final_b"]
+
+    print(f"policy_step {median_ms(run_policy, 2, 9):.2f}")
+
+    timesteps = list(range(90, -1, -10))
+
+    @jax.jit
+    def ddim(p, x, cond):
+        for i, t in enumerate(timesteps):
+            eps = unet(p, x, jnp.full((1,), float(t)), cond)
+            a_t = alphas_cumprod[t]
+            a_prev = alphas_cumprod[timesteps[i + 1]] if i + 1 < len(timesteps) else 1.0
+            x0 = jnp.clip((x - jnp.sqrt(1 - a_t) * eps) / jnp.sqrt(a_t), -1, 1)
+            x = jnp.sqrt(a_prev) * x0 + jnp.sqrt(1 - a_prev) * eps
+        return x
+
+    noise, cond = normal(1, 8, 5), obs[:1]
+    print(f"ddim10_chunk {median_ms(lambda: ddim(uholder[0], noise, cond), 3, 21):.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,87 @@
+//! `harness train` in its three encoder modes and `harness eval` in closed loop, as a user runs
+//! them on small datasets.
+
+fn run(args: &[&str]) -> Result<(), String> {
+    harness::run(std::iter::once("harness").chain(args.iter().copied())).map_err(|e| format!("{e:#}"))
+}
+
+fn demos(style: &str, out: &std::path::Path) {
+    run(&[
+        "demos",
+        "--style",
+        style,
+        "--objects",
+        "eggplant",
+        "--per-object",
+        "3",
+        "--image-size",
+        "16",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ])
+    .expect("demos");
+}
+
+#[test]
+fn policies_train_on_teleop_demos_in_every_encoder_mode_and_run_in_closed_loop() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let p = |name: &str| tmp.path().join(name).to_str().expect("utf-8").to_owned();
+    demos("human", &tmp.path().join("human"));
+    demos("teleop", &tmp.path().join("teleop"));
+    run(&["pretrain", "--data", &p("human"), "--steps", "2", "--batch", "4", "--out", &p("jif")]).expect("pretrain");
+
+    let teleop = p("teleop");
+    let train = |extra: &[&str], out: &str| {
+        let demos = if extra.contains(&"--demos") { vec![] } else { vec!["--demos", "2"] };
+        let mut args = vec!["train", "--data", &teleop, "--steps", "3", "--batch", "4"];
+        args.extend_from_slice(&demos);
+        args.extend_from_slice(extra);
+        let out = p(out);
+        args.extend_from_slice(&["--out", &out]);
+        run(&args)
+    };
+    train(&["--encoder", &p("jif")], "frozen").expect("frozen encoder");
+    assert!(tmp.path().join("frozen/latents.safetensors").is_file(), "the frozen encoder's latents are cached");
+    train(&["--encoder", &p("jif"), "--fine-tune"], "fine").expect("fine-tuned encoder");
+    assert!(!tmp.path().join("fine/latents.safetensors").exists());
+
+    // The DP baseline from initial weights the user brings: a stem for the CNN of every view.
+    let init = tmp.path().join("init.safetensors");
+    let stem = candle_core::Tensor::full(0.1f32, (16, 3, 3, 3), &candle_core::Device::Cpu).expect("stem");
+    candle_core::safetensors::save(&std::collections::HashMap::from([("stem.weight".to_owned(), stem)]), &init)
+        .expect("write init");
+    train(&["--encoder", "none", "--init-weights", &p("init.safetensors")], "dp").expect("baseline");
+    let err = train(&["--encoder", "none", "--init-weights", &p("teleop")], "bad").expect_err("not a file");
+    assert!(err.contains("initial weights"), "{err}");
+    let err = train(&["--encoder", "none"], "dp").expect_err("other initial weights in the same folder");
+    assert!(err.contains("another config"), "{err}");
+    let err = train(&["--encoder", &p("jif"), "--demos", "9"], "many").expect_err("more demos than episodes");
+    assert!(err.contains("--demos 9"), "{err}");
+    let err = run(&["train", "--encoder", "none", "--data", &p("human"), "--demos", "1", "--out", &p("h")])
+        .expect_err("human demos have no actions");
+    assert!(err.contains("without actions"), "{err}");
+
+    for policy in ["frozen", "fine", "dp"] {
+        let out = p(&format!("eval_{policy}"));
+        run(&["eval", "--policy", &p(policy), "--trials", "2", "--gifs", "1", "--threads", "2", "--out", &out])
+            .expect("eval");
+        let trials = std::fs::read_to_string(tmp.path().join(format!("eval_{policy}/trials.csv"))).expect("trials");
+        let rows: Vec<&str> = trials.lines().collect();
+        assert_eq!(rows[0], "trial,seed,success,steps,failure");
+        assert_eq!(rows.len(), 3, "{trials}");
+        for row in &rows[1..] {
+            let seed: u64 = row.split(',').nth(1).and_then(|s| s.parse().ok()).expect("seed");
+            assert_eq!(scenarios::seed_domain(seed), Some(scenarios::SeedDomain::Eval), "{row}");
+        }
+        let gif = std::fs::read(tmp.path().join(format!("eval_{policy}/trial_0.gif"))).expect("gif");
+        assert_eq!(&gif[..6], b"GIF89a");
+    }
+    let one_thread = p("eval_dp_1");
+    run(&["eval", "--policy", &p("dp"), "--trials", "2", "--gifs", "0", "--threads", "1", "--out", &one_thread])
+        .expect("eval");
+    assert_eq!(
+        std::fs::read_to_string(tmp.path().join("eval_dp_1/trials.csv")).expect("one thread"),
+        std::fs::read_to_string(tmp.path().join("eval_dp/trials.csv")).expect("two threads"),
+        "the rows do not depend on the thread count"
+    );
+}
