@@ -5,6 +5,7 @@
 
 use candle_core::{CpuStorage, CustomOp1, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
+use rayon::prelude::*;
 
 /// Patch geometry of a convolution over [B, C, H, W] with a kh x kw kernel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -77,13 +78,13 @@ impl CustomOp1 for Im2Col {
         let p = self.0;
         let (ho, wo) = p.out_size()?;
         let image = p.channels * p.height * p.width;
-        let batch = x.len() / image;
         let (rows, column) = (p.rows(), p.rows() * ho * wo);
+        let batch = x.len() / image;
         let mut out = vec![0f32; batch * column];
-        for (b, cols) in out.chunks_exact_mut(column).enumerate() {
-            let img = &x[b * image..(b + 1) * image];
-            p.for_each_tap(|pos, row, i| cols[pos * rows + row] = img[i])?;
-        }
+        // Images are independent: gather them on rayon's threads (candle's gemm uses the same pool).
+        out.par_chunks_exact_mut(column)
+            .zip(x.par_chunks_exact(image))
+            .try_for_each(|(cols, img)| p.for_each_tap(|pos, row, i| cols[pos * rows + row] = img[i]))?;
         Ok((CpuStorage::F32(out), Shape::from((batch, ho * wo, rows))))
     }
 
@@ -108,10 +109,9 @@ impl CustomOp1 for Col2Im {
         let (rows, column) = (p.rows(), p.rows() * ho * wo);
         let batch = cols.len() / column;
         let mut out = vec![0f32; batch * image];
-        for (b, img) in out.chunks_exact_mut(image).enumerate() {
-            let c = &cols[b * column..(b + 1) * column];
-            p.for_each_tap(|pos, row, i| img[i] += c[pos * rows + row])?;
-        }
+        out.par_chunks_exact_mut(image)
+            .zip(cols.par_chunks_exact(column))
+            .try_for_each(|(img, c)| p.for_each_tap(|pos, row, i| img[i] += c[pos * rows + row]))?;
         Ok((CpuStorage::F32(out), Shape::from((batch, p.channels, p.height, p.width))))
     }
 }
