@@ -74,32 +74,20 @@ impl Params {
     /// Overwrites every variable with the value of the same name in `tensors`. The names and
     /// shapes must match exactly: a missing, extra or reshaped tensor is an error naming it.
     pub fn load_tensors(&self, tensors: &BTreeMap<String, Tensor>) -> Result<()> {
-        let vars = self.lock()?;
-        if let Some(extra) = tensors.keys().find(|k| !vars.contains_key(*k)) {
-            return Err(PolicyError::Config(format!("unexpected parameter `{extra}`")));
-        }
-        for (name, var) in vars.iter() {
-            let value = tensors.get(name).ok_or_else(|| PolicyError::Config(format!("missing parameter `{name}`")))?;
-            if value.dims() != var.dims() {
-                return Err(PolicyError::Shape {
-                    name: "parameter",
-                    got: value.dims().to_vec(),
-                    expected: format!("{:?} for `{name}`", var.dims()),
-                });
-            }
-            var.set(&value.to_dtype(DType::F32)?.to_device(&self.device)?)?;
-        }
-        Ok(())
+        self.load_prefixed("", tensors, true).map(|_| ())
     }
 
     /// Overwrites the variables named `prefix` + name with `tensors` (names relative to the
     /// prefix), returning how many were loaded. A name with no such variable or a reshaped tensor
     /// is an error naming it; with `require_all`, so is a variable under the prefix left out.
+    /// Everything is checked before any variable is written, so a refused load changes nothing.
     pub fn load_prefixed(&self, prefix: &str, tensors: &BTreeMap<String, Tensor>, require_all: bool) -> Result<usize> {
         let vars = self.lock()?;
+        let mut targets = Vec::with_capacity(tensors.len());
         for (name, value) in tensors {
-            let full = format!("{prefix}{name}");
-            let var = vars.get(&full).ok_or_else(|| PolicyError::Config(format!("unexpected parameter `{name}`")))?;
+            let var = vars
+                .get(&format!("{prefix}{name}"))
+                .ok_or_else(|| PolicyError::Config(format!("unexpected parameter `{name}`")))?;
             if value.dims() != var.dims() {
                 return Err(PolicyError::Shape {
                     name: "parameter",
@@ -107,13 +95,16 @@ impl Params {
                     expected: format!("{:?} for `{name}`", var.dims()),
                 });
             }
-            var.set(&value.to_dtype(DType::F32)?.to_device(&self.device)?)?;
+            targets.push((var, value));
         }
         if require_all
             && let Some(missing) =
                 vars.keys().filter_map(|k| k.strip_prefix(prefix)).find(|name| !tensors.contains_key(*name))
         {
             return Err(PolicyError::Config(format!("missing parameter `{missing}`")));
+        }
+        for (var, value) in targets {
+            var.set(&value.to_dtype(DType::F32)?.to_device(&self.device)?)?;
         }
         Ok(tensors.len())
     }

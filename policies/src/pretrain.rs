@@ -55,15 +55,10 @@ impl PretrainConfig {
 
     pub fn validate(&self) -> Result<()> {
         self.jif.validate()?;
-        if self.steps == 0 || self.batch_size < 2 || self.checkpoint_every == 0 {
-            return Err(PolicyError::Config(
-                "steps and checkpoint_every must be positive and batch_size at least 2".into(),
-            ));
+        if self.batch_size < 2 {
+            return Err(PolicyError::Config(format!("batch_size {} must be at least 2", self.batch_size)));
         }
-        if !(self.optimizer.lr > 0.0 && self.optimizer.lr.is_finite()) {
-            return Err(PolicyError::Config(format!("learning rate {} must be positive", self.optimizer.lr)));
-        }
-        Ok(())
+        training::check_schedule(self.steps, self.checkpoint_every, self.optimizer.lr)
     }
 }
 

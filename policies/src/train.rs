@@ -185,13 +185,10 @@ impl TrainConfig {
         if self.image_size.0 == 0 || self.image_size.1 == 0 {
             return Err(PolicyError::Config(format!("image size {:?} must be positive", self.image_size)));
         }
-        if self.steps == 0 || self.batch_size == 0 || self.checkpoint_every == 0 {
-            return Err(PolicyError::Config("steps, batch_size and checkpoint_every must be positive".into()));
+        if self.batch_size == 0 {
+            return Err(PolicyError::Config("batch_size must be positive".into()));
         }
-        if !(self.optimizer.lr > 0.0 && self.optimizer.lr.is_finite()) {
-            return Err(PolicyError::Config(format!("learning rate {} must be positive", self.optimizer.lr)));
-        }
-        Ok(())
+        training::check_schedule(self.steps, self.checkpoint_every, self.optimizer.lr)
     }
 }
 

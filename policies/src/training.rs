@@ -56,3 +56,15 @@ pub(crate) fn finite_loss(loss: &candle_core::Tensor, step: u64) -> Result<f64> 
     let value = f64::from(loss.to_scalar::<f32>()?);
     if value.is_finite() { Ok(value) } else { Err(PolicyError::NonFinite { step, what: "the loss".into() }) }
 }
+
+/// Checks the settings every training loop shares: positive step counts and a positive, finite
+/// learning rate.
+pub(crate) fn check_schedule(steps: u64, checkpoint_every: u64, lr: f64) -> Result<()> {
+    if steps == 0 || checkpoint_every == 0 {
+        return Err(PolicyError::Config("steps and checkpoint_every must be positive".into()));
+    }
+    if !(lr > 0.0 && lr.is_finite()) {
+        return Err(PolicyError::Config(format!("learning rate {lr} must be positive")));
+    }
+    Ok(())
+}
