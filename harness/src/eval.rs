@@ -36,7 +36,7 @@ pub struct EvalArgs {
 }
 
 /// One closed-loop trial.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Trial {
     pub trial: u64,
     pub seed: u64,

@@ -152,17 +152,18 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
             (EncoderSetup::Baseline(config), weights)
         }
     };
-    let frames = Frames::load(dataset, demos)?;
-    let actions = frames.actions.clone().context("the dataset has no actions")?;
-    let task = task_label(spec.task);
+    let mut frames = Frames::load(dataset, demos)?;
+    // The policy owns the per-frame state and actions; the frames keep what the encoder reads.
+    let actions = frames.actions.take().context("the dataset has no actions")?;
+    let proprio = std::mem::take(&mut frames.state);
+    let obs_dim = setup.feature_dim() + proprio.first().map_or(0, Vec::len);
     let data = Demos {
         episodes: frames.episodes.clone(),
-        proprio: frames.state.clone(),
+        proprio,
         actions,
-        tasks: vec![task; demos],
+        tasks: vec![task_label(spec.task); demos],
         frames: &frames,
     };
-    let obs_dim = setup.feature_dim() + frames.state[0].len();
     let action_dim = scenarios::ActionSpec::DIM;
     let policy = match plan.preset {
         Preset::Small => PolicyConfig::small(obs_dim, action_dim),

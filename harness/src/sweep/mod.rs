@@ -65,29 +65,7 @@ impl std::str::FromStr for Shard {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CellResult {
     pub cell: Cell,
-    pub trials: Vec<TrialRecord>,
-}
-
-/// A trial row as stored.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TrialRecord {
-    pub trial: u64,
-    pub seed: u64,
-    pub success: bool,
-    pub steps: usize,
-    pub failure: Option<String>,
-}
-
-impl From<&Trial> for TrialRecord {
-    fn from(t: &Trial) -> Self {
-        Self {
-            trial: t.trial,
-            seed: t.seed,
-            success: t.success,
-            steps: t.steps,
-            failure: t.failure.map(|f| f.name().to_owned()),
-        }
-    }
+    pub trials: Vec<Trial>,
 }
 
 /// Wall time of each stage, in seconds, summed over the invocations that ran it.
@@ -229,11 +207,10 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
             }
         }
     }
-    let latent_encoder = plan.latent_encoder();
-    if let Some(encoder) = &latent_encoder
-        && !out.join("latents.png").exists()
-        && shard.is_none_or(|s| s.index == 0)
-    {
+    // The latent figure is made once, by the first shard.
+    let latent_encoder =
+        plan.latent_encoder().filter(|_| !out.join("latents.png").exists() && shard.is_none_or(|s| s.index == 0));
+    if let Some(encoder) = &latent_encoder {
         for artifact in plan.lineage(encoder)? {
             if !needed.contains(&artifact) {
                 needed.push(artifact);
@@ -257,10 +234,7 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
         save_timings(&timings)?;
     }
 
-    if let Some(encoder) = &latent_encoder
-        && !out.join("latents.png").exists()
-        && shard.is_none_or(|s| s.index == 0)
-    {
+    if let Some(encoder) = &latent_encoder {
         let started = Instant::now();
         let human = plan.artifact(&plan.human_grasp_data())?.dir(cache);
         latents::figure(&plan.artifact(encoder)?.dir(cache), &human, &config.objects, out)?;
@@ -286,7 +260,7 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
                 threads: config.threads,
             };
             let trials = evaluate(&eval, &eval_bar)?;
-            let result = CellResult { cell: (*cell).clone(), trials: trials.iter().map(TrialRecord::from).collect() };
+            let result = CellResult { cell: (*cell).clone(), trials };
             scenarios::write_atomically(&cells_dir.join(cell.file_name()), &serde_json::to_vec_pretty(&result)?)?;
         }
         eval_bar.finish_and_clear();

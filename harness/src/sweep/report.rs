@@ -5,9 +5,10 @@ use super::config::{Method, SweepConfig};
 use super::grid::{Cell, Plan};
 use super::plots::{Panel, Series, write_figure};
 use super::{CellResult, Timings};
+use crate::eval::Trial;
 use anyhow::{Context, Result, bail};
 use reports::Tally;
-use scenarios::{Object, Task};
+use scenarios::{FailureReason, Object, Task};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -142,20 +143,11 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
     let plan = Plan::new(&config);
     let missing: Vec<String> = plan.cells.iter().filter(|c| !cells.contains_key(c)).map(Cell::id).collect();
 
-    let mut trials = String::from("method,tactile,task,object,demos,trial,seed,success,steps,failure\n");
+    let mut trials = format!("method,tactile,task,object,demos,{}\n", Trial::CSV_HEADER);
     let mut summary = format!("{SUMMARY_HEADER}\n");
     for (cell, result) in &cells {
         for t in &result.trials {
-            let failure = t.failure.as_deref().unwrap_or("");
-            let _ = writeln!(
-                trials,
-                "{},{},{},{},{},{failure}",
-                cell_columns(cell),
-                t.trial,
-                t.seed,
-                u8::from(t.success),
-                t.steps
-            );
+            let _ = writeln!(trials, "{},{}", cell_columns(cell), t.csv_row());
         }
         let t = tally(result);
         let (lo, hi) = t.wilson95();
@@ -183,7 +175,8 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
         &out.join("success_vs_demos"),
         &[Panel { title: format!("Grasping the {in_distribution}"), x_label: "robot demos".into(), series: curve }],
     )?;
-    scenarios::write_atomically(&out.join("generalization.md"), generalization_md(&config, &cells).as_bytes())?;
+    let generalization = generalization_md(&config, &cells);
+    scenarios::write_atomically(&out.join("generalization.md"), generalization.as_bytes())?;
     if config.tactile_ablation {
         let panels: Vec<Panel> = [(Task::Grasp, in_distribution), (Task::Peg, Object::Peg)]
             .into_iter()
@@ -225,13 +218,14 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
             *timings.entry(stage).or_default() += seconds;
         }
     }
-    let report = report_md(&config, &cells, &missing, &timings, out);
+    let report = report_md(&config, &cells, &generalization, &missing, &timings, out);
     Ok(scenarios::write_atomically(&out.join("report.md"), report.as_bytes())?)
 }
 
 fn report_md(
     config: &SweepConfig,
     cells: &BTreeMap<Cell, CellResult>,
+    generalization: &str,
     missing: &[String],
     timings: &Timings,
     out: &Path,
@@ -271,7 +265,7 @@ fn report_md(
         );
     }
     md.push('\n');
-    md.push_str(&generalization_md(config, cells).replacen("# Object generalization", "## Object generalization", 1));
+    md.push_str(&generalization.replacen("# Object generalization", "## Object generalization", 1));
     if config.tactile_ablation {
         md.push_str("\n## Tactile ablation\n\n![tactile](tactile.png)\n\n");
         md.push_str("| Task | touch | demos | successes | rate |\n|---|---|---|---|---|\n");
@@ -299,9 +293,9 @@ fn report_md(
             "\n## Latent space\n\nJIF latents of two human demos per object, PCA to 2D.\n\n![latents](latents.png)\n",
         );
     }
-    let failures: BTreeMap<String, usize> = cells
+    let failures: BTreeMap<&str, usize> = cells
         .values()
-        .flat_map(|r| r.trials.iter().filter_map(|t| t.failure.clone()))
+        .flat_map(|r| r.trials.iter().filter_map(|t| t.failure.map(FailureReason::name)))
         .fold(BTreeMap::new(), |mut m, f| {
             *m.entry(f).or_default() += 1;
             m
