@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::ProgressBar;
 use policies::train::{PolicyRunner, TactileNorm};
-use scenarios::{Action, Embodiment, FailureReason, Object, Outcome, SeedDomain, Task, episode_seed};
+use scenarios::{Action, ActionSpec, Embodiment, FailureReason, Object, Outcome, SeedDomain, Task, episode_seed};
 use sim::{Env, Observation, RgbImage, SimConfig};
 use std::path::{Path, PathBuf};
 
@@ -85,6 +85,7 @@ fn run_trials(plan: &EvalPlan, trials: &[u64], bar: &ProgressBar) -> Result<Vec<
     let mut runner = PolicyRunner::load(&policy_file(&plan.policy))?;
     let (height, width) = runner.config().image_size;
     let norm = runner.config().stats.tactile.clone();
+    let targets = runner.config().action_targets;
     let mut env = Env::new(SimConfig { image_width: width, image_height: height, ..SimConfig::default() })?;
     let mut rows = Vec::new();
     for &trial in trials {
@@ -100,9 +101,12 @@ fn run_trials(plan: &EvalPlan, trials: &[u64], bar: &ProgressBar) -> Result<Vec<
             let (bytes, taxels) = frame_of(&observation, &norm);
             let input = encoder_input(&[(&bytes, &taxels)], observation.images.len(), height, width)?;
             let proprio = observation.proprio.to_array().map(|v| v as f32);
-            let action = runner.act(&input, &proprio)?;
-            let action = Action::from_slice(&action.iter().map(|&v| f64::from(v)).collect::<Vec<_>>())
-                .with_context(|| format!("the policy's action in trial {trial}"))?;
+            let output = runner.act(Some(&input), &proprio)?;
+            let output = <[f32; ActionSpec::DIM]>::try_from(output.as_slice())
+                .with_context(|| format!("the policy emitted {} action components", output.len()))?;
+            let action = targets.decode(output.map(f64::from), env.ee_target()?);
+            let action =
+                Action::from_slice(&action).with_context(|| format!("the policy's action in trial {trial}"))?;
             let (next, info) = env.step(&action)?;
             observation = next;
             if info.outcome.is_done() {

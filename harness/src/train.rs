@@ -10,7 +10,7 @@ use policies::checkpoint;
 use policies::encoder::EncoderConfig;
 use policies::policy::PolicyConfig;
 use policies::train::{BaselineConfig, Demos, EncoderSetup, TrainConfig, train_policy};
-use scenarios::Task;
+use scenarios::{ActionSpec, ActionTargets, Task};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -48,11 +48,15 @@ pub struct TrainArgs {
     /// With `--encoder none`: leave the taxel readings out of the baseline's features.
     #[arg(long)]
     no_tactile: bool,
-    #[arg(long, default_value_t = 1000)]
+    /// What the policy predicts: `absolute` end-effector targets (position control) or the
+    /// recorded `delta`s.
+    #[arg(long, value_enum, default_value = "absolute")]
+    actions: Targets,
+    #[arg(long, default_value_t = 2000)]
     steps: u64,
     #[arg(long, default_value_t = 64)]
     batch: usize,
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = 1e-3)]
     lr: f64,
     /// Training seed (initial weights, batches, noise).
     #[arg(long, default_value_t = 0)]
@@ -62,6 +66,47 @@ pub struct TrainArgs {
     /// Output folder; a run found there with the same config is resumed.
     #[arg(long)]
     out: PathBuf,
+}
+
+/// The command-line spelling of [`ActionTargets`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Targets {
+    Absolute,
+    Delta,
+}
+
+impl From<Targets> for ActionTargets {
+    fn from(targets: Targets) -> Self {
+        match targets {
+            Targets::Absolute => ActionTargets::Absolute,
+            Targets::Delta => ActionTargets::Delta,
+        }
+    }
+}
+
+/// Per frame, the policy's action target: each episode's recorded deltas encoded from the pose the
+/// hand starts at (the controller's target after a reset, which the state's first row holds).
+fn action_targets(
+    targets: ActionTargets,
+    episodes: &[(usize, usize)],
+    state: &[Vec<f32>],
+    actions: &[Vec<f32>],
+) -> Result<Vec<Vec<f32>>> {
+    let mut encoded = Vec::with_capacity(actions.len());
+    for &(start, len) in episodes {
+        let first = &state[start];
+        let pose = [0, 1, 2, 3].map(|i| first.get(i).map_or(0.0, |&v| f64::from(v)));
+        let rows = actions[start..start + len]
+            .iter()
+            .map(|a| {
+                <[f32; ActionSpec::DIM]>::try_from(a.as_slice())
+                    .map(|a| a.map(f64::from))
+                    .with_context(|| format!("an action has {} components, not {}", a.len(), ActionSpec::DIM))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        encoded.extend(targets.encode(pose, &rows).into_iter().map(|row| row.map(|v| v as f32).to_vec()));
+    }
+    Ok(encoded)
 }
 
 /// The policy's task label u: which task, grasping or peg-in-hole.
@@ -106,6 +151,7 @@ pub struct TrainPlan {
     pub init_weights: Option<PathBuf>,
     pub preset: Preset,
     pub tactile: bool,
+    pub action_targets: ActionTargets,
     pub steps: u64,
     pub batch: usize,
     pub lr: f64,
@@ -154,8 +200,9 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
     };
     let mut frames = Frames::load(dataset, demos)?;
     // The policy owns the per-frame state and actions; the frames keep what the encoder reads.
-    let actions = frames.actions.take().context("the dataset has no actions")?;
+    let recorded = frames.actions.take().context("the dataset has no actions")?;
     let proprio = std::mem::take(&mut frames.state);
+    let actions = action_targets(plan.action_targets, &frames.episodes, &proprio, &recorded)?;
     let obs_dim = setup.feature_dim() + proprio.first().map_or(0, Vec::len);
     let data = Demos {
         episodes: frames.episodes.clone(),
@@ -164,7 +211,7 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
         tasks: vec![task_label(spec.task); demos],
         frames: &frames,
     };
-    let action_dim = scenarios::ActionSpec::DIM;
+    let action_dim = ActionSpec::DIM;
     let policy = match plan.preset {
         Preset::Small => PolicyConfig::small(obs_dim, action_dim),
         Preset::Paper => PolicyConfig::paper(obs_dim, action_dim),
@@ -173,6 +220,7 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
         policy,
         encoder: setup,
         stats: data.stats(frames.tactile_norm.clone())?,
+        action_targets: plan.action_targets,
         image_size: (frames.height, frames.width),
         encoder_weights: weights.as_ref().map(weights_fingerprint).transpose()?,
         steps: plan.steps,
@@ -213,6 +261,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         init_weights: args.init_weights,
         preset: args.preset,
         tactile: !args.no_tactile,
+        action_targets: args.actions.into(),
         steps: args.steps,
         batch: args.batch,
         lr: args.lr,

@@ -32,11 +32,76 @@ impl Module for LayerNorm {
     }
 }
 
-/// Mish, x * tanh(softplus(x)), as in Diffusion Policy's U-Net.
+/// Mish, x * tanh(softplus(x)), as in Diffusion Policy's U-Net: one fused op (with its own
+/// backward) instead of nine elementwise ones, since the U-Net applies it after every convolution.
 pub fn mish(xs: &Tensor) -> Result<Tensor> {
-    // softplus(x) = max(x, 0) + ln(1 + exp(-|x|)), stable for large |x|.
-    let softplus = (xs.relu()? + (xs.abs()?.neg()?.exp()? + 1.0)?.log()?)?;
-    xs * softplus.tanh()?
+    if xs.dtype() != candle_core::DType::F32 {
+        candle_core::bail!("mish is implemented for f32 tensors, got {:?}", xs.dtype())
+    }
+    xs.apply_op1(Mish)
+}
+
+/// softplus(x) = max(x, 0) + ln(1 + exp(-|x|)), stable for large |x|.
+fn softplus(x: f32) -> f32 {
+    x.max(0.0) + (-x.abs()).exp().ln_1p()
+}
+
+fn mish_value(x: f32) -> f32 {
+    x * softplus(x).tanh()
+}
+
+/// d mish / dx = tanh(sp) + x * (1 - tanh(sp)^2) * sigmoid(x), with sp = softplus(x).
+fn mish_slope(x: f32) -> f32 {
+    let t = softplus(x).tanh();
+    let sigmoid = 1.0 / (1.0 + (-x).exp());
+    t + x * (1.0 - t * t) * sigmoid
+}
+
+/// Applies `f` to every element of a contiguous f32 tensor.
+fn map_f32(
+    storage: &candle_core::CpuStorage,
+    layout: &candle_core::Layout,
+    f: fn(f32) -> f32,
+) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+    let Some((start, end)) = layout.contiguous_offsets() else { candle_core::bail!("mish needs a contiguous input") };
+    let values = storage.as_slice::<f32>()?[start..end].iter().map(|&x| f(x)).collect();
+    Ok((candle_core::CpuStorage::F32(values), layout.shape().clone()))
+}
+
+struct Mish;
+
+impl candle_core::CustomOp1 for Mish {
+    fn name(&self) -> &'static str {
+        "mish"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &candle_core::CpuStorage,
+        layout: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        map_f32(storage, layout, mish_value)
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad_res.mul(&arg.contiguous()?.apply_op1_no_bwd(&MishSlope)?)?))
+    }
+}
+
+struct MishSlope;
+
+impl candle_core::CustomOp1 for MishSlope {
+    fn name(&self) -> &'static str {
+        "mish_slope"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &candle_core::CpuStorage,
+        layout: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        map_f32(storage, layout, mish_slope)
+    }
 }
 
 /// Two linear layers with a GELU between.
@@ -182,3 +247,29 @@ impl Module for ResidualBlock2d {
 }
 
 pub use crate::conv::{Conv1d, Conv2d, conv1d_same};
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    #[test]
+    fn fused_mish_matches_its_formula_and_its_gradient_matches_finite_differences() {
+        let values = [-30.0f32, -3.0, -0.5, 0.0, 0.7, 2.0, 25.0];
+        let x = Var::new(&values[..], &Device::Cpu).expect("x");
+        let y = mish(x.as_tensor()).expect("mish").to_vec1::<f32>().expect("y");
+        for (&v, &got) in values.iter().zip(&y) {
+            let want = f64::from(v) * (f64::from(v).exp().ln_1p()).tanh();
+            assert!((f64::from(got) - want).abs() < 1e-5, "mish({v}) = {got}, want {want}");
+        }
+        let grads = mish(x.as_tensor()).expect("mish").sum_all().expect("sum").backward().expect("backward");
+        let slope = grads.get(&x).expect("grad").to_vec1::<f32>().expect("slope");
+        for (&v, &got) in values.iter().zip(&slope) {
+            let h = 1e-3;
+            let f = |x: f64| x * (x.exp().ln_1p()).tanh();
+            let want = (f(f64::from(v) + h) - f(f64::from(v) - h)) / (2.0 * h);
+            assert!((f64::from(got) - want).abs() < 1e-3, "mish'({v}) = {got}, want {want}");
+        }
+        assert!(mish(&Tensor::new(&[1.0f64], &Device::Cpu).expect("f64")).is_err());
+    }
+}

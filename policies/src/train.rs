@@ -52,6 +52,9 @@ pub enum EncoderSetup {
     FineTuned(EncoderConfig),
     /// The DP baseline, trained end to end with the policy.
     Baseline(BaselineConfig),
+    /// No images or touch: the policy sees only its per-frame state vector (robomimic's
+    /// low-dimensional policies; with the object's pose in the state, a privileged upper bound).
+    StateOnly,
 }
 
 impl EncoderSetup {
@@ -60,6 +63,7 @@ impl EncoderSetup {
         match self {
             Self::Frozen(c) | Self::FineTuned(c) => c.latent_dim,
             Self::Baseline(c) => c.views * c.feature_dim + c.taxels,
+            Self::StateOnly => 0,
         }
     }
 
@@ -68,6 +72,7 @@ impl EncoderSetup {
         match self {
             Self::Frozen(c) | Self::FineTuned(c) => c.tactile,
             Self::Baseline(c) => c.taxels > 0,
+            Self::StateOnly => false,
         }
     }
 
@@ -75,6 +80,7 @@ impl EncoderSetup {
         match self {
             Self::Frozen(c) | Self::FineTuned(c) => c.views,
             Self::Baseline(c) => c.views,
+            Self::StateOnly => 0,
         }
     }
 }
@@ -84,6 +90,7 @@ impl EncoderSetup {
 enum ObsEncoder {
     ViTacT(Box<ViTacT>),
     Baseline { cnns: Vec<Cnn>, taxels: usize },
+    StateOnly,
 }
 
 impl ObsEncoder {
@@ -96,13 +103,26 @@ impl ObsEncoder {
                     .collect::<Result<_>>()?,
                 taxels: c.taxels,
             }),
+            EncoderSetup::StateOnly => Ok(Self::StateOnly),
         }
     }
 
-    /// Features [B, feature_dim] of a batch of frames.
-    fn forward(&self, input: &EncoderInput) -> Result<Tensor> {
+    /// Features [B, feature_dim] of a batch of frames; None for a state-only policy.
+    fn forward(&self, input: Option<&EncoderInput>) -> Result<Option<Tensor>> {
+        let input = match (self, input) {
+            (Self::StateOnly, _) => return Ok(None),
+            (_, Some(input)) => input,
+            (_, None) => {
+                return Err(PolicyError::Shape {
+                    name: "encoder input",
+                    got: vec![],
+                    expected: "camera images (the policy's encoder reads them)".into(),
+                });
+            }
+        };
         match self {
-            Self::ViTacT(encoder) => encoder.forward(input),
+            Self::StateOnly => Ok(None),
+            Self::ViTacT(encoder) => encoder.forward(input).map(Some),
             Self::Baseline { cnns, taxels } => {
                 let mut parts = (0..cnns.len())
                     .map(|v| cnns[v].forward(&input.images.narrow(1, v, 1)?.squeeze(1)?))
@@ -115,7 +135,7 @@ impl ObsEncoder {
                     })?;
                     parts.push(tactile.flatten_from(1)?);
                 }
-                Ok(Tensor::cat(&parts, 1)?)
+                Ok(Some(Tensor::cat(&parts, 1)?))
             }
         }
     }
@@ -150,6 +170,8 @@ pub struct TrainConfig {
     pub policy: PolicyConfig,
     pub encoder: EncoderSetup,
     pub stats: PolicyStats,
+    /// What the action vectors the policy learns and emits mean.
+    pub action_targets: scenarios::ActionTargets,
     /// `(height, width)` of the camera images, in pixels.
     pub image_size: (usize, usize),
     /// Fingerprint of the encoder weights the run starts from (pre-trained or `--init-weights`),
@@ -203,7 +225,7 @@ pub struct Demos<'a> {
     pub episodes: Vec<(usize, usize)>,
     /// Per frame, raw proprioception.
     pub proprio: Vec<Vec<f32>>,
-    /// Per frame, the raw action taken.
+    /// Per frame, the raw action target (as the config's `action_targets` say).
     pub actions: Vec<Vec<f32>>,
     /// Per demonstration, its task label.
     pub tasks: Vec<usize>,
@@ -345,6 +367,11 @@ pub fn train_policy(
                     EncoderSetup::FineTuned(_) => {
                         policy.params.load_prefixed("obs_encoder.", weights, true)?;
                     }
+                    EncoderSetup::StateOnly => {
+                        return Err(PolicyError::Config(
+                            "a state-only policy has no encoder to load weights into".into(),
+                        ));
+                    }
                     _ => {
                         for v in 0..setup.views() {
                             policy.params.load_prefixed(&format!("obs_encoder.cnn{v}."), weights, false)?;
@@ -399,13 +426,17 @@ pub fn train_policy(
             (Some((_, latents)), _) => {
                 let index =
                     Tensor::from_vec(obs_frames.iter().map(|&i| i as u32).collect(), obs_frames.len(), &device)?;
-                latents.index_select(&index, 0)?
+                Some(latents.index_select(&index, 0)?)
             }
-            (None, Some(encoder)) => encoder.forward(&demos.frames.inputs(&obs_frames)?)?,
+            (None, Some(ObsEncoder::StateOnly)) => None,
+            (None, Some(encoder)) => encoder.forward(Some(&demos.frames.inputs(&obs_frames)?))?,
             (None, None) => return Err(PolicyError::Config("no encoder was built".into())),
         };
         let proprio = gather(&demos.proprio, &obs_frames, h, &config.stats.proprio)?;
-        let obs = Tensor::cat(&[features.reshape((b, h, ()))?, proprio], 2)?;
+        let obs = match features {
+            Some(features) => Tensor::cat(&[features.reshape((b, h, ()))?, proprio], 2)?,
+            None => proprio,
+        };
         let actions = gather(&demos.actions, &action_frames, k, &config.stats.action)?;
         let loss = policy.loss(&policy.condition(&obs, &tasks)?, &actions, &mut rng)?;
         let value = training::finite_loss(&loss, step)?;
@@ -487,8 +518,9 @@ impl PolicyRunner {
     }
 
     /// The next action, in raw units, after observing one frame (`input` with batch 1, tactile
-    /// normalised with the policy's statistics) and the raw proprioception.
-    pub fn act(&mut self, input: &EncoderInput, proprio: &[f32]) -> Result<Vec<f32>> {
+    /// normalised with the policy's statistics; None for a state-only policy) and the raw
+    /// per-frame state the policy was trained with.
+    pub fn act(&mut self, input: Option<&EncoderInput>, proprio: &[f32]) -> Result<Vec<f32>> {
         let c = &self.config.policy;
         let stats = &self.config.stats;
         if proprio.len() != stats.proprio.min.len() || proprio.iter().any(|v| !v.is_finite()) {
@@ -498,10 +530,12 @@ impl PolicyRunner {
                 expected: format!("{} finite values", stats.proprio.min.len()),
             });
         }
-        let features = self.encoder.forward(input)?.detach();
         let proprio =
             stats.proprio.normalize(&Tensor::from_vec(proprio.to_vec(), (1, proprio.len()), &Device::Cpu)?)?;
-        let step = Tensor::cat(&[features, proprio], 1)?;
+        let step = match self.encoder.forward(input)? {
+            Some(features) => Tensor::cat(&[features.detach(), proprio], 1)?,
+            None => proprio,
+        };
         if self.history.is_empty() {
             // Before the episode's start, the first observation stands in (as in training).
             self.history.extend(std::iter::repeat_n(step.clone(), c.obs_horizon - 1));

@@ -85,9 +85,10 @@ impl ResidualBlock {
         })
     }
 
+    /// `cond` is the condition after Mish.
     fn forward(&self, xs: &Tensor, cond: &Tensor) -> Result<Tensor> {
         let h = self.block1.forward(xs)?;
-        let film = self.film.forward(&mish(cond)?)?.unsqueeze(D::Minus1)?;
+        let film = self.film.forward(cond)?.unsqueeze(D::Minus1)?;
         let scale = film.narrow(1, 0, self.channels)?;
         let bias = film.narrow(1, self.channels, self.channels)?;
         let h = self.block2.forward(&h.broadcast_mul(&scale)?.broadcast_add(&bias)?)?;
@@ -203,7 +204,8 @@ impl ConditionalUnet1d {
         self.config.check_horizon(horizon)?;
         let step = timestep_embedding(timesteps, self.config.step_embed_dim, sample.device())?;
         let step = self.step_mlp2.forward(&mish(&self.step_mlp1.forward(&step)?)?)?;
-        let cond = Tensor::cat(&[step, cond.clone()], 1)?;
+        // Every FiLM layer reads Mish(condition) (Diffusion Policy's cond_encoder); computed once.
+        let cond = mish(&Tensor::cat(&[step, cond.clone()], 1)?)?;
 
         let mut x = sample.transpose(1, 2)?.contiguous()?;
         let mut skips = Vec::with_capacity(self.down.len());

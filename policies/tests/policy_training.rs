@@ -79,6 +79,7 @@ fn config(encoder: EncoderSetup, frames: &dyn FrameSource) -> TrainConfig {
         policy,
         encoder,
         stats,
+        action_targets: scenarios::ActionTargets::Delta,
         image_size: (16, 16),
         encoder_weights: None,
         steps: 6,
@@ -153,12 +154,14 @@ fn baseline_training_resumes_bit_for_bit_and_the_policy_acts() {
     let mut runner = PolicyRunner::load(&whole.join("policy.safetensors")).expect("runner");
     runner.reset(1, 5).expect("reset");
     let input = frames.inputs(&[3]).expect("input");
-    let first: Vec<Vec<f32>> = (0..3).map(|_| runner.act(&input, &[0.3, -0.3, 0.1, 0.0, 0.04]).expect("act")).collect();
+    let first: Vec<Vec<f32>> =
+        (0..3).map(|_| runner.act(Some(&input), &[0.3, -0.3, 0.1, 0.0, 0.04]).expect("act")).collect();
     assert!(first.iter().all(|a| a.len() == 5 && a.iter().all(|v| v.is_finite())));
     runner.reset(1, 5).expect("reset");
-    let again: Vec<Vec<f32>> = (0..3).map(|_| runner.act(&input, &[0.3, -0.3, 0.1, 0.0, 0.04]).expect("act")).collect();
+    let again: Vec<Vec<f32>> =
+        (0..3).map(|_| runner.act(Some(&input), &[0.3, -0.3, 0.1, 0.0, 0.04]).expect("act")).collect();
     assert_eq!(first, again, "one seed, one rollout");
-    assert!(runner.act(&input, &[f32::NAN; 5]).is_err());
+    assert!(runner.act(Some(&input), &[f32::NAN; 5]).is_err());
     assert!(runner.reset(2, 0).is_err(), "only two task labels");
 }
 
@@ -177,7 +180,7 @@ fn a_frozen_encoder_caches_its_latents_and_needs_all_its_weights() {
     assert_eq!(cache.group("latents").expect("group")["x"].dims(), [2 * FRAMES_PER_DEMO, encoder_config.latent_dim]);
     let mut runner = PolicyRunner::load(&out.join("policy.safetensors")).expect("runner");
     runner.reset(0, 1).expect("reset");
-    let action = runner.act(&frames.inputs(&[0]).expect("input"), &[0.0, 0.0, 0.1, 0.0, 0.04]).expect("act");
+    let action = runner.act(Some(&frames.inputs(&[0]).expect("input")), &[0.0, 0.0, 0.1, 0.0, 0.04]).expect("act");
     assert!(action.iter().all(|v| v.is_finite()));
 
     let mut partial = encoder_weights.clone();

@@ -52,7 +52,7 @@ mod success;
 pub use files::{fingerprint, write_atomically};
 pub use names::{DemoStyle, Embodiment, NameError, Object, Phase, Task};
 pub use seeds::{SeedDomain, episode_seed, run_seed, seed_domain};
-pub use spec::{Action, ActionError, ActionSpec, CONTROL_HZ, CameraName, TactileLayout};
+pub use spec::{Action, ActionError, ActionSpec, ActionTargets, CONTROL_HZ, CameraName, TactileLayout};
 pub use success::{
     FailureReason, GraspCriterion, Outcome, PegCriterion, SuccessCriterion, SuccessTracker, TaskMeasurement,
 };

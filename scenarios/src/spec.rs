@@ -92,6 +92,56 @@ pub struct Action {
     pub gripper: f64,
 }
 
+/// What a policy's action vector means. The environment takes deltas; a policy may instead
+/// predict where the end-effector target should be (position control, which Diffusion Policy
+/// found to learn far better than velocity control), and the controller turns that back into a
+/// delta from its current target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionTargets {
+    /// `[dx, dy, dz, dyaw, gripper]` as the environment takes them.
+    Delta,
+    /// `[x, y, z, yaw, gripper]`: the end-effector target after the action (metres, radians).
+    #[default]
+    Absolute,
+}
+
+impl ActionTargets {
+    /// An episode's recorded actions as policy targets. `start` is the end-effector target
+    /// `[x, y, z, yaw]` before the first action (after a reset, the pose the hand settled at).
+    pub fn encode(self, start: [f64; 4], actions: &[[f64; ActionSpec::DIM]]) -> Vec<[f64; ActionSpec::DIM]> {
+        match self {
+            Self::Delta => actions.to_vec(),
+            Self::Absolute => {
+                let mut target = start;
+                actions
+                    .iter()
+                    .map(|action| {
+                        for (t, d) in target.iter_mut().zip(action) {
+                            *t += d;
+                        }
+                        [target[0], target[1], target[2], target[3], action[4]]
+                    })
+                    .collect()
+            }
+        }
+    }
+
+    /// The environment's action for a policy output, given the controller's current target.
+    pub fn decode(self, output: [f64; ActionSpec::DIM], target: [f64; 4]) -> [f64; ActionSpec::DIM] {
+        match self {
+            Self::Delta => output,
+            Self::Absolute => {
+                let mut action = output;
+                for (a, t) in action.iter_mut().zip(target) {
+                    *a -= t;
+                }
+                action
+            }
+        }
+    }
+}
+
 /// An action that cannot be executed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ActionError {
@@ -140,6 +190,21 @@ mod tests {
         let err = Action::from_slice(&[0.0, 0.0, f64::NAN, 0.0, 0.0]).expect_err("NaN");
         assert!(matches!(err, ActionError::NotFinite { index: 2, component: "dz", .. }));
         assert!(Action::from_slice(&[0.0, 0.0, 0.0, f64::INFINITY, 0.0]).is_err());
+    }
+
+    #[test]
+    fn absolute_targets_integrate_the_deltas_and_decode_back() {
+        let actions = [[0.01, 0.0, -0.02, 0.1, 0.0], [0.01, 0.02, 0.0, -0.1, 1.0]];
+        let start = [0.1, -0.1, 0.2, 0.5];
+        let targets = ActionTargets::Absolute.encode(start, &actions);
+        let expected = [[0.11, -0.1, 0.18, 0.6, 0.0], [0.12, -0.08, 0.18, 0.5, 1.0]];
+        for (got, want) in targets.iter().zip(expected) {
+            assert!(got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-12), "{got:?} vs {want:?}");
+        }
+        let decoded = ActionTargets::Absolute.decode(targets[1], [0.11, -0.1, 0.18, 0.6]);
+        assert!(decoded.iter().zip(actions[1]).all(|(g, w)| (g - w).abs() < 1e-12), "{decoded:?}");
+        assert_eq!(ActionTargets::Delta.encode(start, &actions), actions.to_vec());
+        assert_eq!(ActionTargets::Delta.decode(actions[0], start), actions[0]);
     }
 
     #[test]

@@ -3,7 +3,7 @@
 
 use anyhow::{Result, bail};
 use clap::ValueEnum;
-use scenarios::{Object, Task};
+use scenarios::{ActionTargets, Object, Task};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
@@ -89,6 +89,8 @@ pub struct SweepConfig {
     pub pretrain_steps: u64,
     pub pretrain_batch: usize,
     pub pretrain_lr: f64,
+    /// What the policies predict: `absolute` end-effector targets or the recorded `delta`s.
+    pub action_targets: ActionTargets,
     pub train_steps: u64,
     pub train_batch: usize,
     pub train_lr: f64,
@@ -124,9 +126,10 @@ impl SweepConfig {
             pretrain_steps: 400,
             pretrain_batch: 16,
             pretrain_lr: 3e-4,
+            action_targets: ActionTargets::Absolute,
             train_steps: 500,
             train_batch: 32,
-            train_lr: 3e-4,
+            train_lr: 1e-3,
             gifs_per_cell: 1,
             threads: 2,
         };

@@ -155,6 +155,7 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 init_weights: None,
                 preset: if p.model == ModelSize::Paper { ModelPreset::Paper } else { ModelPreset::Small },
                 tactile: p.tactile,
+                action_targets: p.action_targets,
                 steps: p.steps,
                 batch: p.batch,
                 lr: p.lr,
