@@ -41,20 +41,25 @@ pub fn mish(xs: &Tensor) -> Result<Tensor> {
     xs.apply_op1(Mish)
 }
 
-/// softplus(x) = max(x, 0) + ln(1 + exp(-|x|)), stable for large |x|.
-fn softplus(x: f32) -> f32 {
-    x.max(0.0) + (-x.abs()).exp().ln_1p()
+/// tanh(softplus(x)) and exp(x), with one exponential: with n = exp(x),
+/// tanh(ln(1 + n)) = n(n + 2) / (n(n + 2) + 2). Above x = 20 it is 1 to f32 precision.
+fn tanh_softplus(x: f32) -> (f32, f32) {
+    if x > 20.0 {
+        return (1.0, f32::INFINITY);
+    }
+    let n = x.exp();
+    let a = n * (n + 2.0);
+    (a / (a + 2.0), n)
 }
 
 fn mish_value(x: f32) -> f32 {
-    x * softplus(x).tanh()
+    x * tanh_softplus(x).0
 }
 
-/// d mish / dx = tanh(sp) + x * (1 - tanh(sp)^2) * sigmoid(x), with sp = softplus(x).
+/// d mish / dx = t + x (1 - t^2) sigmoid(x), with t = tanh(softplus(x)).
 fn mish_slope(x: f32) -> f32 {
-    let t = softplus(x).tanh();
-    let sigmoid = 1.0 / (1.0 + (-x).exp());
-    t + x * (1.0 - t * t) * sigmoid
+    let (t, n) = tanh_softplus(x);
+    if n.is_infinite() { 1.0 } else { t + x * (1.0 - t * t) * n / (1.0 + n) }
 }
 
 /// Applies `f` to every element of a contiguous f32 tensor.
@@ -64,7 +69,14 @@ fn map_f32(
     f: fn(f32) -> f32,
 ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
     let Some((start, end)) = layout.contiguous_offsets() else { candle_core::bail!("mish needs a contiguous input") };
-    let values = storage.as_slice::<f32>()?[start..end].iter().map(|&x| f(x)).collect();
+    let input = &storage.as_slice::<f32>()?[start..end];
+    // Large activations (training batches) are split over rayon's threads; small ones stay put.
+    let values = if input.len() >= 1 << 15 {
+        use rayon::prelude::*;
+        input.par_iter().map(|&x| f(x)).collect()
+    } else {
+        input.iter().map(|&x| f(x)).collect()
+    };
     Ok((candle_core::CpuStorage::F32(values), layout.shape().clone()))
 }
 
