@@ -81,6 +81,10 @@ impl DatasetSpec {
         features.insert("observation.tactile".into(), float(self.tactile_len(), json!({"layout": ["pad", "row", "col"], "pads": ["left", "right"], "rows": self.tactile_rows, "cols": self.tactile_cols})));
         features.insert("observation.tactile_sums".into(), float(2, json!(["left", "right"])));
         features.insert("observation.state".into(), float(5, json!(["x", "y", "z", "yaw", "opening"])));
+        features.insert(
+            "observation.environment_state".into(),
+            float(ENVIRONMENT_STATE_LEN, json!(ENVIRONMENT_STATE_NAMES)),
+        );
         if self.has_actions() {
             features.insert("action".into(), float(5, json!(scenarios::Action::COMPONENTS)));
         }
@@ -126,8 +130,13 @@ impl DatasetSpec {
                 if self.has_actions() { "needs" } else { "stores no" }
             ));
         }
-        let values =
-            frame.tactile.iter().chain(&frame.tactile_sums).chain(&frame.state).chain(frame.action.iter().flatten());
+        let values = frame
+            .tactile
+            .iter()
+            .chain(&frame.tactile_sums)
+            .chain(&frame.state)
+            .chain(&frame.environment_state)
+            .chain(frame.action.iter().flatten());
         if values.clone().any(|v| !v.is_finite()) {
             return bad("a non-finite value".into());
         }
@@ -158,6 +167,12 @@ pub struct Image {
     pub pixels: Vec<u8>,
 }
 
+/// Values of `observation.environment_state`: the object's body frame (metres, yaw in radians)
+/// and the peg hole's centre on the table (zero in grasp scenes).
+pub const ENVIRONMENT_STATE_NAMES: [&str; ENVIRONMENT_STATE_LEN] =
+    ["object_x", "object_y", "object_z", "object_yaw", "hole_x", "hole_y"];
+pub const ENVIRONMENT_STATE_LEN: usize = 6;
+
 /// One frame, as written and as read back.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frame {
@@ -168,6 +183,9 @@ pub struct Frame {
     pub tactile_sums: [f32; 2],
     /// `[x, y, z, yaw, opening]`.
     pub state: [f32; 5],
+    /// The privileged scene state (LeRobot's `observation.environment_state`), in the order of
+    /// [`ENVIRONMENT_STATE_NAMES`]. For oracle policies and analysis; the methods never read it.
+    pub environment_state: [f32; ENVIRONMENT_STATE_LEN],
     /// `[dx, dy, dz, dyaw, gripper]`, teleop only.
     pub action: Option<[f32; 5]>,
     pub phase: Phase,

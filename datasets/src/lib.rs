@@ -21,7 +21,9 @@ mod stats;
 mod writer;
 
 pub use error::DatasetError;
-pub use format::{CODEBASE_VERSION, DatasetSpec, Frame, Image, Recording};
+pub use format::{
+    CODEBASE_VERSION, DatasetSpec, ENVIRONMENT_STATE_LEN, ENVIRONMENT_STATE_NAMES, Frame, Image, Recording,
+};
 pub use reader::Dataset;
 pub use stats::FeatureStats;
 pub use writer::DatasetWriter;

@@ -240,6 +240,7 @@ impl Dataset {
             };
             let (tactile, sums, state) =
                 (floats("observation.tactile")?, floats("observation.tactile_sums")?, floats("observation.state")?);
+            let environment = floats("observation.environment_state")?;
             let action = if spec.has_actions() { Some(floats("action")?) } else { None };
             let phase = column::<Int64Array>(batch, "phase_index", &path)?;
             let frame_index = column::<Int64Array>(batch, "frame_index", &path)?;
@@ -268,6 +269,9 @@ impl Dataset {
                     tactile: row_values(tactile, row),
                     tactile_sums: [sums[0], sums[1]],
                     state: fixed(row_values(state, row))?,
+                    environment_state: row_values(environment, row)
+                        .try_into()
+                        .map_err(|_| DatasetError::invalid(&path, "an environment state of another length"))?,
                     action: action.map(|a| fixed(row_values(a, row))).transpose()?,
                     phase: *Phase::ALL
                         .get(phase.value(row) as usize)

@@ -1,7 +1,7 @@
 //! Writing a dataset: data files of a fixed number of episodes, each written atomically and
 //! recorded in `progress.json`; the metadata, with `info.json` last, once every episode is in.
 
-use crate::format::{CODEBASE_VERSION, DatasetSpec, EpisodeInfo, Recording};
+use crate::format::{CODEBASE_VERSION, DatasetSpec, ENVIRONMENT_STATE_LEN, EpisodeInfo, Recording};
 use crate::stats::RunningStats;
 use crate::{DatasetError, Result};
 use arrow_array::{
@@ -62,6 +62,7 @@ pub(crate) fn data_schema(spec: &DatasetSpec) -> Schema {
     fields.push(Field::new("observation.tactile", float_list(spec.tactile_len()), false));
     fields.push(Field::new("observation.tactile_sums", float_list(2), false));
     fields.push(Field::new("observation.state", float_list(5), false));
+    fields.push(Field::new("observation.environment_state", float_list(ENVIRONMENT_STATE_LEN), false));
     if spec.has_actions() {
         fields.push(Field::new("action", float_list(5), false));
     }
@@ -216,6 +217,7 @@ impl DatasetWriter {
         let mut from = self.progress.episodes.last().map_or(0, |e| e.from + e.length);
         let mut columns: Vec<Vec<Vec<u8>>> = vec![Vec::new(); spec.cameras.len()];
         let (mut tactile, mut sums, mut state, mut action) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut environment = Vec::new();
         let (mut phase, mut timestamp, mut frame_index, mut episode_index, mut index, mut task_index) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut stats = self.progress.stats.clone();
@@ -234,6 +236,7 @@ impl DatasetWriter {
                 tactile.extend_from_slice(&frame.tactile);
                 sums.extend_from_slice(&frame.tactile_sums);
                 state.extend_from_slice(&frame.state);
+                environment.extend_from_slice(&frame.environment_state);
                 let mut add = |key: &str, values: &[f32]| {
                     stats
                         .entry(key.to_owned())
@@ -243,6 +246,7 @@ impl DatasetWriter {
                 add("observation.tactile", &frame.tactile);
                 add("observation.tactile_sums", &frame.tactile_sums);
                 add("observation.state", &frame.state);
+                add("observation.environment_state", &frame.environment_state);
                 if let Some(a) = frame.action {
                     action.extend_from_slice(&a);
                     add("action", &a);
@@ -278,6 +282,7 @@ impl DatasetWriter {
         arrays.push(fixed_list(tactile, spec.tactile_len(), &path)?);
         arrays.push(fixed_list(sums, 2, &path)?);
         arrays.push(fixed_list(state, 5, &path)?);
+        arrays.push(fixed_list(environment, ENVIRONMENT_STATE_LEN, &path)?);
         if spec.has_actions() {
             arrays.push(fixed_list(action, 5, &path)?);
         }

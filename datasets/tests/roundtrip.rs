@@ -37,6 +37,7 @@ fn recording(spec: &DatasetSpec, episode: usize) -> Recording {
             tactile: (0..32).map(|t| (t + f) as f32 * 0.1).collect(),
             tactile_sums: [f as f32, episode as f32],
             state: [f as f32 * 0.01, 0.0, 0.2, 0.1, 0.08],
+            environment_state: [0.05, -0.02 * f as f32, 0.03, episode as f32 * 0.5, 0.0, 0.0],
             action: spec.has_actions().then_some([0.01, -0.01, 0.0, 0.02, (f % 2) as f32]),
             phase: if f < 2 {
                 Phase::PreGrasp

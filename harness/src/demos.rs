@@ -235,6 +235,7 @@ fn to_recording(episode: &DemoEpisode) -> Recording {
                 tactile: o.tactile.left.iter().chain(&o.tactile.right).map(|&v| v as f32).collect(),
                 tactile_sums: [sums[0] as f32, sums[1] as f32],
                 state: o.proprio.to_array().map(|v| v as f32),
+                environment_state: f.environment_state.map(|v| v as f32),
                 action: f.action.map(|a| a.to_array().map(|v| v as f32)),
                 phase: f.phase,
             }

@@ -2,11 +2,11 @@
 //! (evaluation-domain seeds, disjoint from every demonstration and training seed).
 
 use crate::frames::encoder_input;
-use crate::train::task_label;
+use crate::train::{oracle_features, task_label};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::ProgressBar;
-use policies::train::{PolicyRunner, TactileNorm};
+use policies::train::{EncoderSetup, PolicyRunner, TactileNorm};
 use scenarios::{Action, ActionSpec, Embodiment, FailureReason, Object, Outcome, SeedDomain, Task, episode_seed};
 use sim::{Env, Observation, RgbImage, SimConfig};
 use std::path::{Path, PathBuf};
@@ -86,6 +86,7 @@ fn run_trials(plan: &EvalPlan, trials: &[u64], bar: &ProgressBar) -> Result<Vec<
     let (height, width) = runner.config().image_size;
     let norm = runner.config().stats.tactile.clone();
     let targets = runner.config().action_targets;
+    let privileged = matches!(runner.config().encoder, EncoderSetup::StateOnly);
     let mut env = Env::new(SimConfig { image_width: width, image_height: height, ..SimConfig::default() })?;
     let mut rows = Vec::new();
     for &trial in trials {
@@ -98,10 +99,15 @@ fn run_trials(plan: &EvalPlan, trials: &[u64], bar: &ProgressBar) -> Result<Vec<
             if keep_gif {
                 gif_frames.push(RgbImage::hstack(&observation.images).upscale(2));
             }
-            let (bytes, taxels) = frame_of(&observation, &norm);
-            let input = encoder_input(&[(&bytes, &taxels)], observation.images.len(), height, width)?;
-            let proprio = observation.proprio.to_array().map(|v| v as f32);
-            let output = runner.act(Some(&input), &proprio)?;
+            let mut state = observation.proprio.to_array().map(|v| v as f32).to_vec();
+            let output = if privileged {
+                state.extend(oracle_features(&env.environment_state()?.map(|v| v as f32)));
+                runner.act(None, &state)?
+            } else {
+                let (bytes, taxels) = frame_of(&observation, &norm);
+                let input = encoder_input(&[(&bytes, &taxels)], observation.images.len(), height, width)?;
+                runner.act(Some(&input), &state)?
+            };
             let output = <[f32; ActionSpec::DIM]>::try_from(output.as_slice())
                 .with_context(|| format!("the policy emitted {} action components", output.len()))?;
             let action = targets.decode(output.map(f64::from), env.ee_target()?);

@@ -14,6 +14,8 @@ pub struct Frames {
     /// Per frame, both pads' taxels, standardised with `tactile_norm`.
     pub tactile: Vec<Vec<f32>>,
     pub state: Vec<Vec<f32>>,
+    /// Per frame, the privileged scene state (`observation.environment_state`).
+    pub environment: Vec<Vec<f32>>,
     /// Per frame, the action taken (teleop datasets only).
     pub actions: Option<Vec<Vec<f32>>>,
     /// `(first frame, length)` per episode.
@@ -37,6 +39,7 @@ impl Frames {
             images: Vec::new(),
             tactile: Vec::new(),
             state: Vec::new(),
+            environment: Vec::new(),
             actions: spec.has_actions().then(Vec::new),
             episodes: Vec::new(),
             tactile_norm,
@@ -51,6 +54,7 @@ impl Frames {
                 frames.images.push(frame.images.iter().flat_map(|i| i.pixels.iter().copied()).collect());
                 frames.tactile.push(frames.tactile_norm.apply(&frame.tactile));
                 frames.state.push(frame.state.to_vec());
+                frames.environment.push(frame.environment_state.to_vec());
                 if let Some(actions) = &mut frames.actions {
                     let action =
                         frame.action.with_context(|| format!("episode {episode} has a frame without action"))?;

@@ -24,8 +24,9 @@ pub enum Preset {
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// `none` for the DP baseline (a CNN per view trained end to end), or the output folder of
-    /// `harness pretrain` (its encoder.safetensors) for DP + JIF / DP + TCL.
+    /// `none` for the DP baseline (a CNN per view trained end to end), the output folder of
+    /// `harness pretrain` (its encoder.safetensors) for DP + JIF / DP + TCL, or `state` for the
+    /// oracle that sees no images but the object's pose (`observation.environment_state`).
     #[arg(long)]
     encoder: String,
     /// A teleop dataset made by `harness demos --style teleop`.
@@ -109,6 +110,20 @@ fn action_targets(
     Ok(encoded)
 }
 
+/// What the privileged-state oracle reads of `observation.environment_state`
+/// `[object x, y, z, yaw, hole x, hole y]`: the positions, and the yaw as (cos 2yaw, sin 2yaw),
+/// since a parallel grasp repeats every half turn and a raw angle jumps at +-pi.
+pub fn oracle_features(environment: &[f32]) -> Vec<f32> {
+    match environment {
+        [x, y, z, yaw, rest @ ..] => {
+            let mut features = vec![*x, *y, *z, (2.0 * yaw).cos(), (2.0 * yaw).sin()];
+            features.extend_from_slice(rest);
+            features
+        }
+        short => short.to_vec(),
+    }
+}
+
 /// The policy's task label u: which task, grasping or peg-in-hole.
 pub fn task_label(task: Task) -> usize {
     match task {
@@ -147,6 +162,8 @@ fn weights_fingerprint(weights: &BTreeMap<String, candle_core::Tensor>) -> Resul
 #[derive(Debug, Clone)]
 pub struct TrainPlan {
     pub encoder: Option<PathBuf>,
+    /// The privileged-state oracle: no encoder, the environment state appended to the state.
+    pub privileged_state: bool,
     pub fine_tune: bool,
     pub init_weights: Option<PathBuf>,
     pub preset: Preset,
@@ -170,6 +187,7 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
         bail!("--demos {demos} must be in 1..={available} (the dataset's episodes)");
     }
     let (setup, weights) = match &plan.encoder {
+        _ if plan.privileged_state => (EncoderSetup::StateOnly, None),
         Some(dir) => {
             let (config, weights) = pretrained_encoder(dir)
                 .with_context(|| format!("loading the pre-trained encoder from {}", dir.display()))?;
@@ -201,7 +219,12 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
     let mut frames = Frames::load(dataset, demos)?;
     // The policy owns the per-frame state and actions; the frames keep what the encoder reads.
     let recorded = frames.actions.take().context("the dataset has no actions")?;
-    let proprio = std::mem::take(&mut frames.state);
+    let mut proprio = std::mem::take(&mut frames.state);
+    if plan.privileged_state {
+        for (row, environment) in proprio.iter_mut().zip(&frames.environment) {
+            row.extend(oracle_features(environment));
+        }
+    }
     let actions = action_targets(plan.action_targets, &frames.episodes, &proprio, &recorded)?;
     let obs_dim = setup.feature_dim() + proprio.first().map_or(0, Vec::len);
     let data = Demos {
@@ -248,15 +271,20 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
-    let encoder = (args.encoder != "none").then(|| PathBuf::from(&args.encoder));
+    let privileged_state = args.encoder == "state";
+    let encoder = (args.encoder != "none" && !privileged_state).then(|| PathBuf::from(&args.encoder));
     if encoder.is_none() && args.fine_tune {
         bail!("--fine-tune needs a pre-trained encoder (--encoder DIR)");
+    }
+    if privileged_state && args.init_weights.is_some() {
+        bail!("--init-weights is for the DP baseline's CNNs; `--encoder state` has none");
     }
     if encoder.is_some() && args.init_weights.is_some() {
         bail!("--init-weights is for the DP baseline (--encoder none); a pre-trained encoder brings its own");
     }
     let plan = TrainPlan {
         encoder,
+        privileged_state,
         fine_tune: args.fine_tune,
         init_weights: args.init_weights,
         preset: args.preset,
@@ -272,4 +300,32 @@ pub fn run(args: TrainArgs) -> Result<()> {
     train(&plan, &dataset, args.demos, &args.out, "train")?;
     println!("wrote {}: policy.safetensors, checkpoint.safetensors, losses.csv, config.json", args.out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn oracle_features_encode_the_yaw_by_its_double_angle() {
+        let f = oracle_features(&[0.1, -0.2, 0.03, std::f32::consts::FRAC_PI_4, 0.5, 0.6]);
+        let expected = [0.1, -0.2, 0.03, 0.0, 1.0, 0.5, 0.6];
+        assert!(f.iter().zip(expected).all(|(a, b)| (a - b).abs() < 1e-6), "{f:?}");
+        let half_turn = oracle_features(&[0.0, 0.0, 0.0, 0.3 + std::f32::consts::PI]);
+        let same = oracle_features(&[0.0, 0.0, 0.0, 0.3]);
+        assert!(half_turn.iter().zip(&same).all(|(a, b)| (a - b).abs() < 1e-5), "a half turn is the same grasp");
+    }
+
+    #[test]
+    fn absolute_action_targets_start_from_each_episode_first_pose() {
+        let state = vec![vec![0.1, 0.0, 0.2, 0.0, 0.09], vec![0.0; 5], vec![-0.1, 0.1, 0.3, 1.0, 0.09]];
+        let actions =
+            vec![vec![0.01, 0.0, -0.01, 0.0, 0.0], vec![0.01, 0.0, -0.01, 0.0, 1.0], vec![0.0, 0.02, 0.0, 0.1, 0.0]];
+        let targets = action_targets(ActionTargets::Absolute, &[(0, 2), (2, 1)], &state, &actions).expect("targets");
+        let expected = [[0.11, 0.0, 0.19, 0.0, 0.0], [0.12, 0.0, 0.18, 0.0, 1.0], [-0.1, 0.12, 0.3, 1.1, 0.0]];
+        for (got, want) in targets.iter().zip(expected) {
+            assert!(got.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-6), "{got:?} vs {want:?}");
+        }
+        assert!(action_targets(ActionTargets::Delta, &[(0, 1)], &state, &[vec![0.0; 4]]).is_err(), "4 components");
+    }
 }

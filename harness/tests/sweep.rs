@@ -51,9 +51,10 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
         assert!(straight.join(file).is_file(), "{file} is written");
     }
     let trials = read(&straight.join("trials.csv"));
-    // 13 cells of 2 trials: the curve (3 methods x 2 counts), the object table (3 methods x
-    // lego), the ablation (grasp and peg, with and without touch), shared cells counted once.
-    assert_eq!(trials.lines().count(), 1 + 13 * 2, "{trials}");
+    // 16 cells of 2 trials: the curve (4 methods, the state oracle too, x 2 counts), the object
+    // table (4 methods x lego), the ablation (grasp and peg, with and without touch), shared cells
+    // counted once.
+    assert_eq!(trials.lines().count(), 1 + 16 * 2, "{trials}");
     assert!(trials.lines().skip(1).all(|l| l.split(',').count() == 10), "{trials}");
     let summary = read(&straight.join("summary.csv"));
     assert!(summary.contains("dp_jif,1,peg,peg,2,"), "{summary}");
@@ -61,6 +62,7 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     assert!(report.contains("68.8%") && report.contains("## Wall time per stage"), "{report}");
     let svg = read(&straight.join("success_vs_demos.svg"));
     assert!(svg.contains("DP + JIF") && svg.contains("robot demos"), "the legend and axis are text in the SVG");
+    assert!(svg.contains("DP (state, oracle)"), "the oracle's curve is drawn");
 
     // Killed during training, started again: the same trials and summary.
     let (cache2, killed) = (tmp.path().join("cache2"), tmp.path().join("killed"));

@@ -16,6 +16,8 @@ use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 #[derive(Debug, Clone)]
 pub struct DemoFrame {
     pub observation: Observation,
+    /// [`Env::environment_state`] when the observation was made.
+    pub environment_state: [f64; 6],
     pub action: Option<Action>,
     pub phase: Phase,
 }
@@ -115,10 +117,11 @@ impl Demonstrator<'_> {
         }
         let action = self.env.config().action.clamp(action);
         self.gripper = action.gripper;
+        let environment_state = self.env.environment_state()?;
         let (next, info) = self.env.step(&action)?;
         let recorded = (self.style == DemoStyle::Teleop).then_some(action);
         let observation = std::mem::replace(&mut self.observation, next);
-        self.frames.push(DemoFrame { observation, action: recorded, phase });
+        self.frames.push(DemoFrame { observation, environment_state, action: recorded, phase });
         self.outcome = info.outcome;
         Ok(self.outcome != Outcome::Running)
     }

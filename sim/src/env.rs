@@ -441,6 +441,14 @@ impl Env {
         Ok(episode.ids.fixture.map(|f| (episode.data.mocap_pos()[f.mocap], f.hole_half_width, f.top_z)))
     }
 
+    /// The privileged scene state `[object x, y, z, yaw, hole x, hole y]`: the object's body frame
+    /// and the peg hole's centre (zero without a fixture). Metres and radians, world frame.
+    pub fn environment_state(&self) -> Result<[f64; 6], SimError> {
+        let ([x, y, z], yaw) = self.object_frame()?;
+        let [hx, hy] = self.fixture()?.map_or([0.0, 0.0], |(centre, _, _)| [centre[0], centre[1]]);
+        Ok([x, y, z, yaw, hx, hy])
+    }
+
     /// The end-effector target `[x, y, z, yaw]` that the base servos track (metres, radians).
     pub fn ee_target(&self) -> Result<[f64; 4], SimError> {
         Ok(self.current()?.target)

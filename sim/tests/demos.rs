@@ -94,6 +94,12 @@ fn teleop_actions_replayed_open_loop_reproduce_the_success() {
         env.reset(task, object, Embodiment::Robot, 5).expect("reset");
         let mut outcome = Outcome::Running;
         for frame in &demo.frames {
+            // The recorded privileged state is the scene's at that frame: the object's frame and
+            // the hole's centre (zero in grasp scenes).
+            let ([x, y, z], yaw) = env.object_frame().expect("object");
+            let hole = env.fixture().expect("fixture").map_or([0.0, 0.0], |(c, _, _)| [c[0], c[1]]);
+            assert_eq!(frame.environment_state, [x, y, z, yaw, hole[0], hole[1]], "{object}");
+            assert_eq!(task == Task::Peg, hole != [0.0, 0.0], "{object}: hole {hole:?}");
             let (_, info) = env.step(&frame.action.expect("teleop action")).expect("step");
             outcome = info.outcome;
         }

@@ -57,11 +57,19 @@ fn policies_train_on_teleop_demos_in_every_encoder_mode_and_run_in_closed_loop()
     assert!(err.contains("another config"), "{err}");
     let err = train(&["--encoder", &p("jif"), "--demos", "9"], "many").expect_err("more demos than episodes");
     assert!(err.contains("--demos 9"), "{err}");
+    // The privileged-state oracle: no images, the object's pose in the state; absolute targets by
+    // default, so its config records them.
+    train(&["--encoder", "state"], "state").expect("state oracle");
+    let config = std::fs::read_to_string(tmp.path().join("state/config.json")).expect("config");
+    assert!(config.contains("\"state_only\"") && config.contains("\"absolute\""), "{config}");
+    let err = train(&["--encoder", "state", "--init-weights", &p("init.safetensors")], "bad").expect_err("no CNN");
+    assert!(err.contains("has none"), "{err}");
+    train(&["--encoder", "none", "--actions", "delta", "--no-tactile"], "delta").expect("delta actions");
     let err = run(&["train", "--encoder", "none", "--data", &p("human"), "--demos", "1", "--out", &p("h")])
         .expect_err("human demos have no actions");
     assert!(err.contains("without actions"), "{err}");
 
-    for policy in ["frozen", "fine", "dp"] {
+    for policy in ["frozen", "fine", "dp", "state", "delta"] {
         let out = p(&format!("eval_{policy}"));
         run(&["eval", "--policy", &p(policy), "--trials", "2", "--gifs", "1", "--threads", "2", "--out", &out])
             .expect("eval");

@@ -28,10 +28,13 @@ pub enum Method {
     DpTcl,
     /// Diffusion policy on a ViTacT pre-trained by JIF on human demos (the paper's method).
     DpJif,
+    /// Oracle: a diffusion policy that sees no images but the object's pose (privileged state).
+    /// An upper bound on what perception can give, and a check of everything after it.
+    DpState,
 }
 
 impl Method {
-    pub const ALL: [Method; 3] = [Method::Dp, Method::DpTcl, Method::DpJif];
+    pub const ALL: [Method; 4] = [Method::Dp, Method::DpTcl, Method::DpJif, Method::DpState];
 
     /// The paper's name.
     pub fn label(self) -> &'static str {
@@ -39,6 +42,7 @@ impl Method {
             Method::Dp => "DP",
             Method::DpTcl => "DP + TCL",
             Method::DpJif => "DP + JIF",
+            Method::DpState => "DP (state, oracle)",
         }
     }
 
@@ -48,7 +52,13 @@ impl Method {
             Method::Dp => "dp",
             Method::DpTcl => "dp_tcl",
             Method::DpJif => "dp_jif",
+            Method::DpState => "dp_state",
         }
+    }
+
+    /// Whether the method reads privileged state instead of observations.
+    pub fn is_oracle(self) -> bool {
+        self == Method::DpState
     }
 }
 

@@ -59,6 +59,8 @@ pub struct PolicyKey {
     /// What the cells call it, for progress messages.
     pub label: String,
     pub encoder: Option<String>,
+    /// The privileged-state oracle (no encoder, the object's pose in the state).
+    pub privileged_state: bool,
     pub data: String,
     pub demos: usize,
     pub tactile: bool,
@@ -209,7 +211,7 @@ impl Plan {
         for cell in &cells {
             let human = if cell.task == Task::Peg { &human_peg } else { &human_grasp };
             let id = match cell.method {
-                Method::Dp => None,
+                Method::Dp | Method::DpState => None,
                 Method::DpTcl => Some(encoder("tcl", human, cell.tactile)),
                 Method::DpJif => Some(encoder("jif", human, cell.tactile)),
             };
@@ -223,6 +225,7 @@ impl Plan {
             let key = PolicyKey {
                 label: format!("{}{touch} {} x{}", cell.method.label(), cell.task, cell.demos),
                 encoder: encoders[cell].clone(),
+                privileged_state: cell.method.is_oracle(),
                 data: data.clone(),
                 demos: cell.demos,
                 tactile: cell.tactile,
@@ -281,9 +284,14 @@ mod tests {
     fn cells_are_shared_between_figures_and_artifacts_change_with_their_config() {
         let config = SweepConfig::preset(Preset::Quick);
         let plan = Plan::new(&config);
-        // Curve: 3 methods x 5 counts; table: 3 x 4 more objects; ablation: 2 tasks x 2 touch
-        // conditions x 1 count, less the grasp cell without touch already in the curve.
-        assert_eq!(plan.cells.len(), 15 + 12 + 3);
+        // Curve: 4 methods (the oracle too) x 5 counts; table: 4 x 4 more objects; ablation: 2
+        // tasks x 2 touch conditions x 1 count, less the grasp cell without touch in the curve.
+        assert_eq!(plan.cells.len(), 20 + 16 + 3);
+        let of = |method| {
+            let cell = Cell { method, tactile: false, task: Task::Grasp, object: Object::Eggplant, demos: 50 };
+            plan.policy_of(&cell)
+        };
+        assert_ne!(of(Method::Dp), of(Method::DpState), "the oracle and DP, both without encoder, differ");
         let cell = &plan.cells[0];
         let lineage = plan.lineage(&plan.policy_of(cell)).expect("lineage");
         assert!(lineage.windows(2).all(|w| w[0].stage() <= w[1].stage()));

@@ -151,6 +151,7 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
             let encoder = p.encoder.as_ref().map(|e| plan.artifact(e).map(|a| a.dir(cache))).transpose()?;
             let train_plan = TrainPlan {
                 encoder,
+                privileged_state: p.privileged_state,
                 fine_tune: false,
                 init_weights: None,
                 preset: if p.model == ModelSize::Paper { ModelPreset::Paper } else { ModelPreset::Small },

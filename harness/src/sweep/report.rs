@@ -100,7 +100,11 @@ fn generalization_md(config: &SweepConfig, cells: &BTreeMap<Cell, CellResult>) -
     let best: Vec<Option<f64>> = config
         .objects
         .iter()
-        .map(|&o| config.methods.iter().filter_map(|&m| lookup(m, o).map(|t| t.rate())).reduce(f64::max))
+        .map(|&o| {
+            // The oracle is a reference line, not a contender for the best rate.
+            let contenders = config.methods.iter().filter(|m| !m.is_oracle());
+            contenders.filter_map(|&m| lookup(m, o).map(|t| t.rate())).reduce(f64::max)
+        })
         .collect();
     for &method in &config.methods {
         let row: Vec<String> = config
