@@ -38,7 +38,7 @@ pub fn mish(xs: &Tensor) -> Result<Tensor> {
     if xs.dtype() != candle_core::DType::F32 {
         candle_core::bail!("mish is implemented for f32 tensors, got {:?}", xs.dtype())
     }
-    xs.apply_op1(Mish)
+    xs.apply_op1(MISH)
 }
 
 /// tanh(softplus(x)) and exp(x), with one exponential: with n = exp(x),
@@ -62,29 +62,19 @@ fn mish_slope(x: f32) -> f32 {
     if n.is_infinite() { 1.0 } else { t + x * (1.0 - t * t) * n / (1.0 + n) }
 }
 
-/// Applies `f` to every element of a contiguous f32 tensor.
-fn map_f32(
-    storage: &candle_core::CpuStorage,
-    layout: &candle_core::Layout,
-    f: fn(f32) -> f32,
-) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
-    let Some((start, end)) = layout.contiguous_offsets() else { candle_core::bail!("mish needs a contiguous input") };
-    let input = &storage.as_slice::<f32>()?[start..end];
-    // Large activations (training batches) are split over rayon's threads; small ones stay put.
-    let values = if input.len() >= 1 << 15 {
-        use rayon::prelude::*;
-        input.par_iter().map(|&x| f(x)).collect()
-    } else {
-        input.iter().map(|&x| f(x)).collect()
-    };
-    Ok((candle_core::CpuStorage::F32(values), layout.shape().clone()))
+/// An elementwise f32 op with an optional derivative: the backward multiplies the incoming
+/// gradient by `slope` at the input (itself an op of this kind, without a backward).
+struct Elementwise {
+    name: &'static str,
+    value: fn(f32) -> f32,
+    slope: Option<fn(f32) -> f32>,
 }
 
-struct Mish;
+const MISH: Elementwise = Elementwise { name: "mish", value: mish_value, slope: Some(mish_slope) };
 
-impl candle_core::CustomOp1 for Mish {
+impl candle_core::CustomOp1 for Elementwise {
     fn name(&self) -> &'static str {
-        "mish"
+        self.name
     }
 
     fn cpu_fwd(
@@ -92,27 +82,25 @@ impl candle_core::CustomOp1 for Mish {
         storage: &candle_core::CpuStorage,
         layout: &candle_core::Layout,
     ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        map_f32(storage, layout, mish_value)
+        let Some((start, end)) = layout.contiguous_offsets() else {
+            candle_core::bail!("{} needs a contiguous input", self.name)
+        };
+        let input = &storage.as_slice::<f32>()?[start..end];
+        let f = self.value;
+        // Large activations (training batches) are split over rayon's threads; small ones stay put.
+        let values = if input.len() >= 1 << 15 {
+            use rayon::prelude::*;
+            input.par_iter().map(|&x| f(x)).collect()
+        } else {
+            input.iter().map(|&x| f(x)).collect()
+        };
+        Ok((candle_core::CpuStorage::F32(values), layout.shape().clone()))
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(grad_res.mul(&arg.contiguous()?.apply_op1_no_bwd(&MishSlope)?)?))
-    }
-}
-
-struct MishSlope;
-
-impl candle_core::CustomOp1 for MishSlope {
-    fn name(&self) -> &'static str {
-        "mish_slope"
-    }
-
-    fn cpu_fwd(
-        &self,
-        storage: &candle_core::CpuStorage,
-        layout: &candle_core::Layout,
-    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        map_f32(storage, layout, mish_slope)
+        let Some(slope) = self.slope else { return Ok(None) };
+        let derivative = Elementwise { name: "slope", value: slope, slope: None };
+        Ok(Some(grad_res.mul(&arg.contiguous()?.apply_op1_no_bwd(&derivative)?)?))
     }
 }
 
