@@ -66,7 +66,8 @@ def group_norm(x, gamma, beta, groups, eps=1e-5):
     mean = g.mean(-1, keepdims=True)
     var = g.var(-1, keepdims=True)
     x = ((g - mean) / jnp.sqrt(var + eps)).reshape(x.shape)
-    return x * gamma[None, :, None] + beta[None, :, None]
+    shape = (1, c) + (1,) * (x.ndim - 2)
+    return x * gamma.reshape(shape) + beta.reshape(shape)
 
 
 def groups_for(c):
@@ -161,6 +162,140 @@ def unet(p, sample, t, cond):
     return jnp.transpose(x, (0, 2, 1))
 
 
+# The small ViTacT and one JIF step, as ours: a shared CNN (16-32-64-128, a residual block a
+# stage, GroupNorm) per view, tactile tokens from two 1D convolutions, a 2-layer transformer
+# decoder with 2 learned queries, then the inverse and forward dynamics MLPs, an EMA teacher with
+# stop-gradient, the DynaMo loss plus beta * KL, AdamW on the student and the teacher update.
+def linear(i, o):
+    return {"w": normal(i, o, std=i**-0.5), "b": jnp.zeros(o)}
+
+
+def apply_linear(p, x):
+    return x @ p["w"] + p["b"]
+
+
+def layer_norm(x, p, eps=1e-5):
+    mean = x.mean(-1, keepdims=True)
+    var = ((x - mean) ** 2).mean(-1, keepdims=True)
+    return (x - mean) / jnp.sqrt(var + eps) * p["g"] + p["b"]
+
+
+def norm_params(c):
+    return {"g": jnp.ones(c), "b": jnp.zeros(c)}
+
+
+def conv_w(o, i, k):
+    return normal(o, i, k, k, std=(2.0 / (i * k * k)) ** 0.5)
+
+
+def vitact_params(token=64, queries=2, layers=2, latent=64, sources=5):
+    chans = [16, 32, 64, 128]
+    cnn = {"stem": conv_w(chans[0], 3, 3), "stem_norm": norm_params(chans[0]), "blocks": []}
+    for i, o in zip(chans, chans[1:]):
+        cnn["blocks"].append({
+            "conv1": conv_w(o, i, 3), "norm1": norm_params(o), "conv2": conv_w(o, o, 3), "norm2": norm_params(o),
+            "skip": conv_w(o, i, 1),
+        })
+    cnn["proj"] = linear(chans[-1], token)
+    attn = lambda: {"q": linear(token, token), "k": {"w": normal(token, token, std=token**-0.5)}, "v": linear(token, token), "out": linear(token, token)}
+    return {
+        "cnn": cnn,
+        "tactile": {"w1": normal(16, 1, 3, std=(2 / 3) ** 0.5), "b1": jnp.zeros(16), "w2": normal(32, 16, 3, std=(2 / 48) ** 0.5), "b2": jnp.zeros(32), "proj": linear(32, token)},
+        "source": normal(sources, token, std=0.02),
+        "queries": normal(queries, token, std=0.02),
+        "layers": [
+            {"n_self": norm_params(token), "self": attn(), "n_cross": norm_params(token), "n_ctx": norm_params(token), "cross": attn(),
+             "n_mlp": norm_params(token), "fc1": linear(token, 4 * token), "fc2": linear(4 * token, token)}
+            for _ in range(layers)
+        ],
+        "norm": norm_params(token),
+        "out": linear(queries * token, latent),
+    }
+
+
+def gn(x, p):
+    return group_norm(x, p["g"], p["b"], groups_for(x.shape[1]))
+
+
+def apply_cnn(p, x):
+    x = jax.nn.relu(gn(conv2d((x - 0.5) * 2.0, p["stem"], 2, 1), p["stem_norm"]))
+    for b in p["blocks"]:
+        h = jax.nn.relu(gn(conv2d(x, b["conv1"], 2, 1), b["norm1"]))
+        h = gn(conv2d(h, b["conv2"], 1, 1), b["norm2"])
+        x = jax.nn.relu(h + conv2d(x, b["skip"], 2, 0))
+    return apply_linear(p["proj"], x.mean((2, 3)))
+
+
+def attention(p, q, kv, heads=4):
+    b, nq, d = q.shape
+    split = lambda x: x.reshape(b, x.shape[1], heads, d // heads).transpose(0, 2, 1, 3)
+    qh, kh, vh = split(apply_linear(p["q"], q)), split(kv @ p["k"]["w"]), split(apply_linear(p["v"], kv))
+    w = jax.nn.softmax(qh @ kh.transpose(0, 1, 3, 2) / jnp.sqrt(d // heads), -1)
+    return apply_linear(p["out"], (w @ vh).transpose(0, 2, 1, 3).reshape(b, nq, d))
+
+
+def vitact(p, images, tactile):
+    b, views = images.shape[:2]
+    tokens = apply_cnn(p["cnn"], images.reshape(b * views, *images.shape[2:])).reshape(b, views, -1)
+    t = p["tactile"]
+    x = tactile.reshape(b * tactile.shape[1], 1, -1)
+    x = jax.nn.relu(conv1d(jax.nn.relu(conv1d(x, t["w1"], t["b1"])), t["w2"], t["b2"])).mean(-1)
+    tokens = jnp.concatenate([tokens, apply_linear(t["proj"], x).reshape(b, tactile.shape[1], -1)], 1) + p["source"][None]
+    q = jnp.broadcast_to(p["queries"][None], (b, *p["queries"].shape))
+    for l in p["layers"]:
+        n = layer_norm(q, l["n_self"])
+        q = q + attention(l["self"], n, n)
+        q = q + attention(l["cross"], layer_norm(q, l["n_cross"]), layer_norm(tokens, l["n_ctx"]))
+        q = q + apply_linear(l["fc2"], jax.nn.gelu(apply_linear(l["fc1"], layer_norm(q, l["n_mlp"])), approximate=False))
+    return apply_linear(p["out"], layer_norm(q, p["norm"]).reshape(b, -1))
+
+
+def jif_loss(student, teacher, now, later, eps, z=8, beta=1e-3, lam=0.04):
+    b = now[0].shape[0]
+    x = vitact(student["encoder"], jnp.concatenate([now[0], later[0]]), jnp.concatenate([now[1], later[1]]))
+    x_t, x_later = x[:b], x[b:]
+    mlp = lambda p, h: apply_linear(p["fc2"], jax.nn.gelu(apply_linear(p["fc1"], h), approximate=False))
+    stats = mlp(student["inverse"], jnp.concatenate([x_t, x_later], 1))
+    mu, logvar = stats[:, :z], jnp.clip(stats[:, z:], -10, 10)
+    pred = mlp(student["forward"], jnp.concatenate([x_t, mu + jnp.exp(0.5 * logvar) * eps], 1))
+    target = jax.lax.stop_gradient(vitact(teacher, *later))
+    cos = (pred * target).sum(-1) / (jnp.linalg.norm(pred, axis=-1) * jnp.linalg.norm(target, axis=-1) + 1e-8)
+    centred = pred - pred.mean(0)
+    cov = centred.T @ centred / (b - 1)
+    cov_reg = ((cov**2).sum() - (jnp.diag(cov) ** 2).sum()) / pred.shape[1]
+    kl = (0.5 * (jnp.exp(logvar) + mu**2 - 1 - logvar).sum(-1)).mean()
+    return (1 - cos).mean() + lam * cov_reg + beta * kl
+
+
+def bench_jif():
+    encoder = vitact_params()
+    student = {"encoder": encoder, "inverse": {"fc1": linear(128, 256), "fc2": linear(256, 16)}, "forward": {"fc1": linear(72, 256), "fc2": linear(256, 64)}}
+    teacher = jax.tree.map(lambda x: x, encoder)
+    state = adam_state(student)
+    batch = lambda: (jnp.asarray(rng.uniform(0, 1, (16, 3, 3, 32, 32)), jnp.float32), normal(16, 2, 16))
+    now, later = batch(), batch()
+
+    @jax.jit
+    def jif_step(student, teacher, state, key, rate):
+        eps = jax.random.normal(key, (16, 8))
+        grads = jax.grad(jif_loss)(student, teacher, now, later, eps)
+        student, state = adamw(student, grads, state, 3e-4)
+        teacher = jax.tree.map(lambda t, s: rate * t + (1 - rate) * s, teacher, student["encoder"])
+        return student, teacher, state
+
+    holder = [student, teacher, state, jax.random.PRNGKey(1), 0]
+
+    def run_jif():
+        holder[3], key = jax.random.split(holder[3])
+        holder[4] += 1
+        rate = 1.0 - 0.01 * (jnp.cos(jnp.pi * min(holder[4] / 1000, 1.0)) + 1) / 2
+        holder[0], holder[1], holder[2] = jif_step(holder[0], holder[1], holder[2], key, rate)
+        return holder[1]["out"]["b"]
+
+    print(f"jif_step {median_ms(run_jif, 1, 5):.2f}")
+    print(f"# jif parameters {sum(x.size for x in jax.tree.leaves(student))}")
+
+
 def main():
     print(f"# jax {jax.__version__} on {jax.devices()[0].platform}")
     p = cnn_params()
@@ -223,6 +358,7 @@ def main():
 
     noise, cond = normal(1, 8, 5), obs[:1]
     print(f"ddim10_chunk {median_ms(lambda: ddim(uholder[0], noise, cond), 3, 21):.2f}")
+    bench_jif()
 
 
 if __name__ == "__main__":

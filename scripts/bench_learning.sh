@@ -12,9 +12,10 @@ ours="$(RAYON_NUM_THREADS="$threads" taskset -c "$cores" "$bench")"
 peer="$(XLA_FLAGS="--xla_cpu_multi_thread_eigen=$([ "$threads" = 1 ] && echo false || echo true) intra_op_parallelism_threads=$threads" \
     taskset -c "$cores" python3 scripts/bench_jax.py)"
 echo "threads: $threads (cores $cores)"
+comments=""
 printf '%-14s %10s %10s %8s\n' measure "candle ms" "jax ms" "ratio"
 while read -r name ms; do
-    [[ "$name" == \#* ]] && continue
+    [[ "$name" == \#* ]] && { comments+="candle: $name $ms"$'\n'; continue; }
     theirs="$(awk -v n="$name" '$1 == n { print $2 }' <<<"$peer")"
     if [ -n "$theirs" ]; then
         printf '%-14s %10s %10s %8.2f\n' "$name" "$ms" "$theirs" "$(echo "$ms / $theirs" | bc -l)"
@@ -22,3 +23,5 @@ while read -r name ms; do
         printf '%-14s %10s %10s %8s\n' "$name" "$ms" "-" "-"
     fi
 done <<<"$ours"
+printf '%s' "$comments"
+grep '^#' <<<"$peer" | sed 's/^/jax: /'

@@ -63,6 +63,10 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     let svg = read(&straight.join("success_vs_demos.svg"));
     assert!(svg.contains("DP + JIF") && svg.contains("robot demos"), "the legend and axis are text in the SVG");
     assert!(svg.contains("DP (state, oracle)"), "the oracle's curve is drawn");
+    let table = read(&straight.join("generalization.md"));
+    let oracle = table.lines().find(|l| l.starts_with("| DP (state, oracle) |")).expect("the oracle's row");
+    assert!(!oracle.contains("**"), "the oracle is a reference, never the best of a column: {oracle}");
+    assert!(table.lines().any(|l| l.starts_with("| DP |") && l.contains("**")), "{table}");
 
     // Killed during training, started again: the same trials and summary.
     let (cache2, killed) = (tmp.path().join("cache2"), tmp.path().join("killed"));

@@ -6,7 +6,8 @@
 //! - `policy_step`: one training step of the small diffusion policy (U-Net 32-64-128, K = 8,
 //!   H = 2, 69 observation features), batch 64;
 //! - `ddim10_chunk`: DDIM with 10 steps for one action chunk, batch 1;
-//! - `jif_step`: one JIF pre-training step of the small ViTacT on 32 x 32 images, batch 16.
+//! - `jif_step`: one JIF pre-training step of the small ViTacT on 32 x 32 images, batch 16 (its
+//!   parameter count is printed as a comment line; the JAX twin prints its own).
 //!
 //! `cargo bench -p policies --bench learning`
 
@@ -109,5 +110,8 @@ fn main() -> policies::Result<()> {
         Ok(())
     })?;
     println!("jif_step {jif_step:.2}");
+    // The JAX twin prints the same count: the networks match in size.
+    let count: usize = jif.student_params.tensors()?.values().map(|t| t.elem_count()).sum();
+    println!("# jif parameters {count}");
     Ok(())
 }

@@ -112,7 +112,9 @@ fn generalization_md(config: &SweepConfig, cells: &BTreeMap<Cell, CellResult>) -
             .iter()
             .zip(&best)
             .map(|(&o, best)| match lookup(method, o) {
-                Some(t) if Some(t.rate()) == *best => format!("**{}** ({}/{})", rate_text(t), t.successes, t.trials),
+                Some(t) if !method.is_oracle() && Some(t.rate()) == *best => {
+                    format!("**{}** ({}/{})", rate_text(t), t.successes, t.trials)
+                }
                 Some(t) => format!("{} ({}/{})", rate_text(t), t.successes, t.trials),
                 None => "missing".to_owned(),
             })
