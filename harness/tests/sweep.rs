@@ -63,6 +63,10 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     let svg = read(&straight.join("success_vs_demos.svg"));
     assert!(svg.contains("DP + JIF") && svg.contains("robot demos"), "the legend and axis are text in the SVG");
     assert!(svg.contains("DP (state, oracle)"), "the oracle's curve is drawn");
+    let labels: Vec<&str> = svg.lines().map(str::trim).collect();
+    assert!(labels.contains(&"1") && labels.contains(&"3"), "the x axis is labelled at the demo counts 1 and 3");
+    let tactile = read(&straight.join("tactile.svg"));
+    assert!(tactile.lines().any(|l| l.trim() == "2"), "the ablation's single demo count (2) has its tick");
     let table = read(&straight.join("generalization.md"));
     let oracle = table.lines().find(|l| l.starts_with("| DP (state, oracle) |")).expect("the oracle's row");
     assert!(!oracle.contains("**"), "the oracle is a reference, never the best of a column: {oracle}");

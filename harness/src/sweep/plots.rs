@@ -39,8 +39,12 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) 
 where
     DB::ErrorType: 'static,
 {
-    let xs = panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.0));
-    let (lo, hi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
+    // Ticks at the demo counts themselves: a log axis's own ticks skip 2 and 5, and a single
+    // count (the ablation's) would get none.
+    let mut ticks: Vec<f64> = panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).collect();
+    ticks.sort_by(f64::total_cmp);
+    ticks.dedup();
+    let (lo, hi) = ticks.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
     let (lo, hi) = if lo.is_finite() { (lo.max(0.5) * 0.8, hi * 1.25) } else { (0.5, 2.0) };
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing a plot: {e}");
     let mut chart = ChartBuilder::on(area)
@@ -48,7 +52,7 @@ where
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(50)
-        .build_cartesian_2d((lo..hi).log_scale(), 0.0..100.0)
+        .build_cartesian_2d((lo..hi).log_scale().with_key_points(ticks), 0.0..100.0)
         .map_err(err)?;
     chart
         .configure_mesh()
