@@ -109,21 +109,15 @@ impl ObsEncoder {
 
     /// Features [B, feature_dim] of a batch of frames; None for a state-only policy.
     fn forward(&self, input: Option<&EncoderInput>) -> Result<Option<Tensor>> {
-        let input = match (self, input) {
-            (Self::StateOnly, _) => return Ok(None),
-            (_, Some(input)) => input,
-            (_, None) => {
-                return Err(PolicyError::Shape {
-                    name: "encoder input",
-                    got: vec![],
-                    expected: "camera images (the policy's encoder reads them)".into(),
-                });
-            }
-        };
-        match self {
-            Self::StateOnly => Ok(None),
-            Self::ViTacT(encoder) => encoder.forward(input).map(Some),
-            Self::Baseline { cnns, taxels } => {
+        match (self, input) {
+            (Self::StateOnly, _) => Ok(None),
+            (_, None) => Err(PolicyError::Shape {
+                name: "encoder input",
+                got: vec![],
+                expected: "camera images (the policy's encoder reads them)".into(),
+            }),
+            (Self::ViTacT(encoder), Some(input)) => encoder.forward(input).map(Some),
+            (Self::Baseline { cnns, taxels }, Some(input)) => {
                 let mut parts = (0..cnns.len())
                     .map(|v| cnns[v].forward(&input.images.narrow(1, v, 1)?.squeeze(1)?))
                     .collect::<Result<Vec<_>>>()?;
