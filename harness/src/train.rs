@@ -51,8 +51,8 @@ pub struct TrainArgs {
     no_tactile: bool,
     /// What the policy predicts: `absolute` end-effector targets (position control) or the
     /// recorded `delta`s.
-    #[arg(long, value_enum, default_value = "absolute")]
-    actions: Targets,
+    #[arg(long, default_value = "absolute")]
+    actions: ActionTargets,
     #[arg(long, default_value_t = 2000)]
     steps: u64,
     #[arg(long, default_value_t = 64)]
@@ -67,22 +67,6 @@ pub struct TrainArgs {
     /// Output folder; a run found there with the same config is resumed.
     #[arg(long)]
     out: PathBuf,
-}
-
-/// The command-line spelling of [`ActionTargets`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Targets {
-    Absolute,
-    Delta,
-}
-
-impl From<Targets> for ActionTargets {
-    fn from(targets: Targets) -> Self {
-        match targets {
-            Targets::Absolute => ActionTargets::Absolute,
-            Targets::Delta => ActionTargets::Delta,
-        }
-    }
 }
 
 /// Per frame, the policy's action target: each episode's recorded deltas encoded from the pose the
@@ -289,7 +273,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         init_weights: args.init_weights,
         preset: args.preset,
         tactile: !args.no_tactile,
-        action_targets: args.actions.into(),
+        action_targets: args.actions,
         steps: args.steps,
         batch: args.batch,
         lr: args.lr,

@@ -92,19 +92,18 @@ pub struct Action {
     pub gripper: f64,
 }
 
-/// What a policy's action vector means. The environment takes deltas; a policy may instead
-/// predict where the end-effector target should be (position control, which Diffusion Policy
-/// found to learn far better than velocity control), and the controller turns that back into a
-/// delta from its current target.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ActionTargets {
-    /// `[dx, dy, dz, dyaw, gripper]` as the environment takes them.
-    Delta,
-    /// `[x, y, z, yaw, gripper]`: the end-effector target after the action (metres, radians).
-    #[default]
-    Absolute,
-}
+named_enum!(
+    /// What a policy's action vector means. The environment takes deltas; a policy may instead
+    /// predict where the end-effector target should be (position control, which Diffusion Policy
+    /// found to learn far better than velocity control), and the controller turns that back into a
+    /// delta from its current target.
+    ActionTargets, "action targets", {
+        /// `[dx, dy, dz, dyaw, gripper]` as the environment takes them.
+        Delta => "delta",
+        /// `[x, y, z, yaw, gripper]`: the end-effector target after the action (metres, radians).
+        Absolute => "absolute",
+    }
+);
 
 impl ActionTargets {
     /// An episode's recorded actions as policy targets. `start` is the end-effector target

@@ -65,6 +65,8 @@ fn policies_train_on_teleop_demos_in_every_encoder_mode_and_run_in_closed_loop()
     let err = train(&["--encoder", "state", "--init-weights", &p("init.safetensors")], "bad").expect_err("no CNN");
     assert!(err.contains("has none"), "{err}");
     train(&["--encoder", "none", "--actions", "delta", "--no-tactile"], "delta").expect("delta actions");
+    let err = train(&["--encoder", "none", "--actions", "velocity"], "bad").expect_err("no such targets");
+    assert!(err.contains("unknown action targets `velocity`"), "{err}");
     let err = run(&["train", "--encoder", "none", "--data", &p("human"), "--demos", "1", "--out", &p("h")])
         .expect_err("human demos have no actions");
     assert!(err.contains("without actions"), "{err}");
