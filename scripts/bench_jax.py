@@ -188,15 +188,22 @@ def conv_w(o, i, k):
     return normal(o, i, k, k, std=(2.0 / (i * k * k)) ** 0.5)
 
 
+# The small ViTacT's CNN: 16-32-64-128 channels, stage strides 2-2-1, 32-keypoint spatial softmax.
+CNN_CHANNELS = [16, 32, 64, 128]
+CNN_STRIDES = [2, 2, 1]
+KEYPOINTS = 32
+
+
 def vitact_params(token=64, queries=2, layers=2, latent=64, sources=5):
-    chans = [16, 32, 64, 128]
+    chans = CNN_CHANNELS
     cnn = {"stem": conv_w(chans[0], 3, 3), "stem_norm": norm_params(chans[0]), "blocks": []}
-    for i, o in zip(chans, chans[1:]):
-        cnn["blocks"].append({
-            "conv1": conv_w(o, i, 3), "norm1": norm_params(o), "conv2": conv_w(o, o, 3), "norm2": norm_params(o),
-            "skip": conv_w(o, i, 1),
-        })
-    cnn["proj"] = linear(chans[-1], token)
+    for i, o, s in zip(chans, chans[1:], CNN_STRIDES):
+        block = {"conv1": conv_w(o, i, 3), "norm1": norm_params(o), "conv2": conv_w(o, o, 3), "norm2": norm_params(o)}
+        if s != 1 or i != o:
+            block["skip"] = conv_w(o, i, 1)
+        cnn["blocks"].append(block)
+    cnn["keypoints"] = conv_w(KEYPOINTS, chans[-1], 1)
+    cnn["proj"] = linear(2 * KEYPOINTS, token)
     attn = lambda: {"q": linear(token, token), "k": {"w": normal(token, token, std=token**-0.5)}, "v": linear(token, token), "out": linear(token, token)}
     return {
         "cnn": cnn,
@@ -217,13 +224,21 @@ def gn(x, p):
     return group_norm(x, p["g"], p["b"], groups_for(x.shape[1]))
 
 
+def spatial_softmax(maps):
+    b, c, h, w = maps.shape
+    weights = jax.nn.softmax(maps.reshape(b, c, h * w), axis=-1)
+    xs, ys = jnp.meshgrid(jnp.linspace(-1.0, 1.0, w), jnp.linspace(-1.0, 1.0, h))
+    position = jnp.stack([xs.reshape(-1), ys.reshape(-1)], -1)
+    return (weights @ position).reshape(b, 2 * c)
+
+
 def apply_cnn(p, x):
     x = jax.nn.relu(gn(conv2d((x - 0.5) * 2.0, p["stem"], 2, 1), p["stem_norm"]))
-    for b in p["blocks"]:
-        h = jax.nn.relu(gn(conv2d(x, b["conv1"], 2, 1), b["norm1"]))
+    for b, s in zip(p["blocks"], CNN_STRIDES):
+        h = jax.nn.relu(gn(conv2d(x, b["conv1"], s, 1), b["norm1"]))
         h = gn(conv2d(h, b["conv2"], 1, 1), b["norm2"])
-        x = jax.nn.relu(h + conv2d(x, b["skip"], 2, 0))
-    return apply_linear(p["proj"], x.mean((2, 3)))
+        x = jax.nn.relu(h + (conv2d(x, b["skip"], s, 0) if "skip" in b else x))
+    return apply_linear(p["proj"], spatial_softmax(conv2d(x, p["keypoints"], 1, 0)))
 
 
 def attention(p, q, kv, heads=4):

@@ -1,5 +1,10 @@
 //! `harness`: the JIF bench command line.
 
+/// mimalloc keeps freed pages for reuse; glibc's malloc hands the large buffers of each training
+/// step back to the kernel and faults them in again.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> std::process::ExitCode {
     match harness::run(std::env::args_os()) {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,11 +1,16 @@
-//! Convolutions as im2col + matrix multiply. candle 0.11's CPU conv2d backward is slow (it runs
-//! transposed convolutions), and its conv1d kernel gradient is wrong for batches above one; here
-//! the patch gathering and its adjoint are two small custom ops and candle's gemm does the rest,
-//! so forward and backward are both one copy and one matrix product.
+//! Convolutions as im2col + gemm, with their own backward. candle 0.11's CPU conv2d backward is
+//! slow (it runs transposed convolutions) and its conv1d kernel gradient is wrong for batches above
+//! one. Here the patch matrix is laid out [C*kh*kw, B*Ho*Wo] (one row per kernel tap, the whole
+//! batch along the columns), so the output, the kernel gradient and the input gradient are each
+//! one matrix product over the whole batch, and the gathering loops write whole image lines. An
+//! optional ReLU is applied in the same pass that puts the output in [B, O, Ho, Wo] order, and its
+//! mask in the pass that puts the gradient back: the elementwise passes around a convolution are
+//! what dominated its time.
 
-use candle_core::{CpuStorage, CustomOp1, Layout, Module, Result, Shape, Tensor};
+use crate::parallel::for_each_chunk;
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
-use rayon::prelude::*;
 
 /// Patch geometry of a convolution over [B, C, H, W] with a kh x kw kernel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -18,54 +23,116 @@ struct Patches {
     stride: usize,
     /// Zero padding of height and width.
     pad: (usize, usize),
+    /// Output height and width.
+    out: (usize, usize),
 }
 
 impl Patches {
-    fn out_size(&self) -> Result<(usize, usize)> {
-        let span = |len: usize, pad: usize, k: usize| (len + 2 * pad).checked_sub(k).map(|s| s / self.stride + 1);
-        match (span(self.height, self.pad.0, self.kh), span(self.width, self.pad.1, self.kw)) {
-            (Some(h), Some(w)) => Ok((h, w)),
-            _ => candle_core::bail!("convolution input {}x{} is smaller than its kernel", self.height, self.width),
-        }
+    fn new(input: [usize; 3], kernel: (usize, usize), stride: usize, pad: (usize, usize)) -> Result<Self> {
+        let [channels, height, width] = input;
+        let stride = stride.max(1);
+        let span = |len: usize, pad: usize, k: usize| (len + 2 * pad).checked_sub(k).map(|s| s / stride + 1);
+        let (Some(ho), Some(wo)) = (span(height, pad.0, kernel.0), span(width, pad.1, kernel.1)) else {
+            candle_core::bail!("convolution input {height}x{width} is smaller than its kernel")
+        };
+        Ok(Self { channels, height, width, kh: kernel.0, kw: kernel.1, stride, pad, out: (ho, wo) })
     }
 
-    /// Calls `f(output position, patch row, input index)` for every in-bounds tap of one image.
-    fn for_each_tap(&self, mut f: impl FnMut(usize, usize, usize)) -> Result<()> {
-        let (ho, wo) = self.out_size()?;
-        for c in 0..self.channels {
-            for ky in 0..self.kh {
-                for kx in 0..self.kw {
-                    let row = (c * self.kh + ky) * self.kw + kx;
-                    for oy in 0..ho {
-                        let Some(y) = (oy * self.stride + ky).checked_sub(self.pad.0).filter(|y| *y < self.height)
-                        else {
-                            continue;
-                        };
-                        for ox in 0..wo {
-                            let Some(x) = (ox * self.stride + kx).checked_sub(self.pad.1).filter(|x| *x < self.width)
-                            else {
-                                continue;
-                            };
-                            f(oy * wo + ox, row, (c * self.height + y) * self.width + x);
-                        }
+    /// Patch rows: one per kernel tap.
+    fn rows(&self) -> usize {
+        self.channels * self.kh * self.kw
+    }
+
+    fn positions(&self) -> usize {
+        self.out.0 * self.out.1
+    }
+
+    fn image(&self) -> usize {
+        self.channels * self.height * self.width
+    }
+
+    /// The input row read by output row `oy` at kernel row `ky`, if it is inside the image.
+    fn input_row(&self, oy: usize, ky: usize) -> Option<usize> {
+        (oy * self.stride + ky).checked_sub(self.pad.0).filter(|y| *y < self.height)
+    }
+
+    /// The output columns [lo, hi) whose tap at kernel column `kx` falls inside the image; output
+    /// column ox reads input column ox * stride + kx - pad.
+    fn valid_columns(&self, kx: usize) -> (usize, usize) {
+        let (s, pad, wo) = (self.stride, self.pad.1, self.out.1);
+        let lo = pad.saturating_sub(kx).div_ceil(s).min(wo);
+        let hi = match (self.width + pad).checked_sub(kx + 1) {
+            Some(last) => (last / s + 1).min(wo),
+            None => 0,
+        };
+        (lo, hi.max(lo))
+    }
+}
+
+/// [B, C, H, W] to patches [C*kh*kw, B*Ho*Wo], zero where a tap falls in the padding.
+fn im2col(p: &Patches, x: &[f32]) -> Vec<f32> {
+    let batch = x.len() / p.image();
+    let (positions, wo) = (p.positions(), p.out.1);
+    let mut cols = vec![0f32; p.rows() * batch * positions];
+    // Rows are independent: large batches fill them on rayon's threads (as candle's gemm).
+    for_each_chunk(&mut cols, batch * positions, |row, line| {
+        let (c, ky, kx) = (row / (p.kh * p.kw), row / p.kw % p.kh, row % p.kw);
+        let (lo, hi) = p.valid_columns(kx);
+        if lo == hi {
+            return;
+        }
+        for (b, block) in line.chunks_exact_mut(positions).enumerate() {
+            let plane = &x[(b * p.channels + c) * p.height * p.width..][..p.height * p.width];
+            for (oy, out) in block.chunks_exact_mut(wo).enumerate() {
+                let Some(y) = p.input_row(oy, ky) else { continue };
+                let src = &plane[y * p.width..][..p.width];
+                let first = lo * p.stride + kx - p.pad.1;
+                for (v, &s) in out[lo..hi].iter_mut().zip(src[first..].iter().step_by(p.stride)) {
+                    *v = s;
+                }
+            }
+        }
+    });
+    cols
+}
+
+/// The adjoint of [`im2col`]: patches [C*kh*kw, B*Ho*Wo] back to [B, C, H, W], overlapping taps
+/// summed (in a fixed order, so the result does not depend on the thread count).
+fn col2im(p: &Patches, cols: &[f32], batch: usize) -> Vec<f32> {
+    let (positions, wo) = (p.positions(), p.out.1);
+    let mut image = vec![0f32; batch * p.image()];
+    for_each_chunk(&mut image, p.height * p.width, |plane_index, plane| {
+        let (b, c) = (plane_index / p.channels, plane_index % p.channels);
+        for ky in 0..p.kh {
+            for kx in 0..p.kw {
+                let row = (c * p.kh + ky) * p.kw + kx;
+                let (lo, hi) = p.valid_columns(kx);
+                if lo == hi {
+                    continue;
+                }
+                let block = &cols[(row * batch + b) * positions..][..positions];
+                for (oy, line) in block.chunks_exact(wo).enumerate() {
+                    let Some(y) = p.input_row(oy, ky) else { continue };
+                    let dst = &mut plane[y * p.width..][..p.width];
+                    let first = lo * p.stride + kx - p.pad.1;
+                    for (d, &v) in dst[first..].iter_mut().step_by(p.stride).zip(&line[lo..hi]) {
+                        *d += v;
                     }
                 }
             }
         }
-        Ok(())
-    }
-
-    fn rows(&self) -> usize {
-        self.channels * self.kh * self.kw
-    }
+    });
+    image
 }
 
 fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
-    let Some((start, end)) = layout.contiguous_offsets() else { candle_core::bail!("im2col needs a contiguous input") };
+    let Some((start, end)) = layout.contiguous_offsets() else {
+        candle_core::bail!("the convolution needs contiguous inputs")
+    };
     Ok(&storage.as_slice::<f32>()?[start..end])
 }
 
-/// [B, C, H, W] to patches [B, Ho*Wo, C*kh*kw]: one row per output position.
+/// [B, C, H, W] to patches [C*kh*kw, B*Ho*Wo]; its backward is [`Col2Im`].
 struct Im2Col(Patches);
 
 impl CustomOp1 for Im2Col {
@@ -75,26 +142,17 @@ impl CustomOp1 for Im2Col {
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let x = contiguous_f32(storage, layout)?;
-        let p = self.0;
-        let (ho, wo) = p.out_size()?;
-        let image = p.channels * p.height * p.width;
-        let (rows, column) = (p.rows(), p.rows() * ho * wo);
-        let batch = x.len() / image;
-        let mut out = vec![0f32; batch * column];
-        // Images are independent: gather them on rayon's threads (candle's gemm uses the same pool).
-        out.par_chunks_exact_mut(column)
-            .zip(x.par_chunks_exact(image))
-            .try_for_each(|(cols, img)| p.for_each_tap(|pos, row, i| cols[pos * rows + row] = img[i]))?;
-        Ok((CpuStorage::F32(out), Shape::from((batch, ho * wo, rows))))
+        let columns = x.len() / self.0.image() * self.0.positions();
+        Ok((CpuStorage::F32(im2col(&self.0, x)), Shape::from((self.0.rows(), columns))))
     }
 
-    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(grad_res.contiguous()?.apply_op1_no_bwd(&Col2Im(self.0))?))
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad_res.contiguous()?.apply_op1_no_bwd(&Col2Im(self.0, arg.dim(0)?))?))
     }
 }
 
-/// The adjoint of [`Im2Col`]: columns back to [B, C, H, W], overlapping taps summed.
-struct Col2Im(Patches);
+/// Patches [C*kh*kw, B*Ho*Wo] of a batch of B back to images.
+struct Col2Im(Patches, usize);
 
 impl CustomOp1 for Col2Im {
     fn name(&self) -> &'static str {
@@ -102,42 +160,127 @@ impl CustomOp1 for Col2Im {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let cols = contiguous_f32(storage, layout)?;
-        let p = self.0;
-        let (ho, wo) = p.out_size()?;
-        let image = p.channels * p.height * p.width;
-        let (rows, column) = (p.rows(), p.rows() * ho * wo);
-        let batch = cols.len() / column;
-        let mut out = vec![0f32; batch * image];
-        out.par_chunks_exact_mut(image)
-            .zip(cols.par_chunks_exact(column))
-            .try_for_each(|(img, c)| p.for_each_tap(|pos, row, i| img[i] += c[pos * rows + row]))?;
-        Ok((CpuStorage::F32(out), Shape::from((batch, p.channels, p.height, p.width))))
+        let (p, batch) = (&self.0, self.1);
+        let image = col2im(p, contiguous_f32(storage, layout)?, batch);
+        Ok((CpuStorage::F32(image), Shape::from((batch, p.channels, p.height, p.width))))
     }
+}
+
+/// The kernel applied to the patches: `cols` [rows, B*Ho*Wo] and `weight` [O, C, kh, kw] to the
+/// output [B, O, Ho, Wo], optionally through a ReLU. The patches stay alive for the backward, so
+/// they are gathered once.
+struct PatchProduct {
+    patches: Patches,
+    batch: usize,
+    relu: bool,
+}
+
+impl CustomOp2 for PatchProduct {
+    fn name(&self) -> &'static str {
+        if self.relu { "conv2d-relu" } else { "conv2d" }
+    }
+
+    fn cpu_fwd(&self, cs: &CpuStorage, cl: &Layout, ws: &CpuStorage, wl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (p, batch) = (&self.patches, self.batch);
+        let (out, positions) = (wl.dims()[0], p.positions());
+        // [O, rows] x [rows, B*Ho*Wo]: one product for the whole batch.
+        let weight = Layout::contiguous_with_offset((out, p.rows()), wl.start_offset());
+        let product = ws.matmul(cs, (1, out, batch * positions, p.rows()), &weight, cl)?;
+        let product = product.as_slice::<f32>()?;
+        // [O, B, Ho*Wo] to [B, O, Ho*Wo], with the activation on the way.
+        let mut y = vec![0f32; batch * out * positions];
+        for_each_chunk(&mut y, positions, |i, line| {
+            let (b, o) = (i / out, i % out);
+            let src = &product[(o * batch + b) * positions..][..positions];
+            if self.relu {
+                line.iter_mut().zip(src).for_each(|(y, &v)| *y = v.max(0.0));
+            } else {
+                line.copy_from_slice(src);
+            }
+        });
+        Ok((CpuStorage::F32(y), Shape::from((batch, out, p.out.0, p.out.1))))
+    }
+
+    fn bwd(
+        &self,
+        cols: &Tensor,
+        weight: &Tensor,
+        y: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let out = weight.dim(0)?;
+        // The output's gradient as [O, B*Ho*Wo], masked where the ReLU was off.
+        let grad = grad.contiguous()?.apply_op2_no_bwd(y, &GradToColumns { relu: self.relu })?;
+        let grad_weight = grad.matmul(&cols.t()?)?.reshape(weight.shape())?;
+        // No patch gradient for inputs nothing trains (the images of a first layer).
+        let grad_cols =
+            if cols.track_op() { Some(weight.reshape((out, self.patches.rows()))?.t()?.matmul(&grad)?) } else { None };
+        Ok((grad_cols, Some(grad_weight)))
+    }
+}
+
+/// The gradient of a convolution's output, [B, O, Ho, Wo] (with the output itself, for the ReLU's
+/// mask), to [O, B*Ho*Wo]: the order of the patch matrix's columns.
+struct GradToColumns {
+    relu: bool,
+}
+
+impl CustomOp2 for GradToColumns {
+    fn name(&self) -> &'static str {
+        "conv2d-grad-to-columns"
+    }
+
+    fn cpu_fwd(&self, gs: &CpuStorage, gl: &Layout, ys: &CpuStorage, yl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (g, y) = (contiguous_f32(gs, gl)?, contiguous_f32(ys, yl)?);
+        let &[batch, out, ho, wo] = gl.dims() else { candle_core::bail!("a convolution gradient is 4D") };
+        let positions = ho * wo;
+        let mut columns = vec![0f32; g.len()];
+        for_each_chunk(&mut columns, positions, |i, line| {
+            let (o, b) = (i / batch, i % batch);
+            let at = (b * out + o) * positions;
+            let (g, y) = (&g[at..][..positions], &y[at..][..positions]);
+            if self.relu {
+                line.iter_mut().zip(g.iter().zip(y)).for_each(|(c, (&g, &y))| *c = if y > 0.0 { g } else { 0.0 });
+            } else {
+                line.copy_from_slice(g);
+            }
+        });
+        Ok((CpuStorage::F32(columns), Shape::from((out, batch * positions))))
+    }
+}
+
+fn convolve(x: &Tensor, weight: &Tensor, stride: usize, pad: (usize, usize), relu: bool) -> Result<Tensor> {
+    let (batch, channels, height, width) = x.dims4()?;
+    let (_, wc, kh, kw) = weight.dims4()?;
+    if wc != channels {
+        candle_core::bail!("convolution of {channels} input channels with a kernel for {wc}");
+    }
+    if x.dtype() != candle_core::DType::F32 || weight.dtype() != candle_core::DType::F32 {
+        candle_core::bail!("the convolution is implemented for f32 tensors");
+    }
+    let patches = Patches::new([channels, height, width], (kh, kw), stride, pad)?;
+    let cols = x.contiguous()?.apply_op1(Im2Col(patches))?;
+    cols.apply_op2(&weight.contiguous()?, PatchProduct { patches, batch, relu })
 }
 
 /// `x` [B, C, H, W] convolved with `weight` [O, C, kh, kw]: [B, O, Ho, Wo]. No dilation, no groups.
 pub fn conv2d(x: &Tensor, weight: &Tensor, stride: usize, pad: (usize, usize)) -> Result<Tensor> {
-    let (b, channels, height, width) = x.dims4()?;
-    let (out, wc, kh, kw) = weight.dims4()?;
-    if wc != channels {
-        candle_core::bail!("convolution of {channels} input channels with a kernel for {wc}");
-    }
-    let patches = Patches { channels, height, width, kh, kw, stride: stride.max(1), pad };
-    let (ho, wo) = patches.out_size()?;
-    // One matrix product for the whole batch: [B*Ho*Wo, C*kh*kw] x [C*kh*kw, O].
-    let cols = x.contiguous()?.apply_op1(Im2Col(patches))?.reshape((b * ho * wo, patches.rows()))?;
-    let product = cols.matmul(&weight.reshape((out, patches.rows()))?.t()?)?;
-    product.reshape((b, ho * wo, out))?.transpose(1, 2)?.contiguous()?.reshape((b, out, ho, wo))
+    convolve(x, weight, stride, pad, false)
+}
+
+/// relu(conv2d(x, weight)) as one op; its backward masks the gradient by the output.
+pub fn conv2d_relu(x: &Tensor, weight: &Tensor, stride: usize, pad: (usize, usize)) -> Result<Tensor> {
+    convolve(x, weight, stride, pad, true)
 }
 
 /// A 2D convolution layer without bias (a norm follows), with `candle_nn::conv2d_no_bias`'s
-/// parameter name and initialisation.
+/// parameter name and initialisation; [`Conv2d::with_relu`] makes it relu(conv(x)) in one op.
 #[derive(Debug, Clone)]
 pub struct Conv2d {
     weight: Tensor,
     stride: usize,
     padding: usize,
+    relu: bool,
 }
 
 impl Conv2d {
@@ -151,13 +294,18 @@ impl Conv2d {
     ) -> Result<Self> {
         let weight =
             vb.get_with_hints((output, input, kernel, kernel), "weight", candle_nn::init::DEFAULT_KAIMING_NORMAL)?;
-        Ok(Self { weight, stride, padding })
+        Ok(Self { weight, stride, padding, relu: false })
+    }
+
+    /// The same layer followed by a ReLU, fused into the convolution.
+    pub fn with_relu(self) -> Self {
+        Self { relu: true, ..self }
     }
 }
 
 impl Module for Conv2d {
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        conv2d(xs, &self.weight, self.stride, (self.padding, self.padding))
+        convolve(xs, &self.weight, self.stride, (self.padding, self.padding), self.relu)
     }
 }
 
@@ -214,24 +362,73 @@ mod tests {
     }
 
     #[test]
-    fn matches_candle_conv2d_forward_and_backward() {
+    fn matches_candle_conv2d_forward_and_backward_with_and_without_relu() {
         let dev = Device::Cpu;
-        for (stride, pad, k, size) in [(1, 1, 3, 7), (2, 1, 3, 8), (2, 0, 1, 9), (1, 2, 5, 6)] {
-            let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (3, 4, size, size), &dev).expect("x")).expect("var");
+        let cases = [(1, 1, 3, 7, 3), (2, 1, 3, 8, 3), (2, 0, 1, 9, 2), (1, 2, 5, 6, 1), (3, 2, 3, 11, 2)];
+        let shapes = cases.into_iter().flat_map(|c @ (.., size, _)| [(c, size), (c, size + 3)]);
+        for (((stride, pad, k, size, batch), size_w), relu) in shapes.flat_map(|c| [(c, false), (c, true)]) {
+            let x =
+                Var::from_tensor(&Tensor::randn(0f32, 1.0, (batch, 4, size, size_w), &dev).expect("x")).expect("var");
             let w = Var::from_tensor(&Tensor::randn(0f32, 0.3, (5, 4, k, k), &dev).expect("w")).expect("var");
-            let ours = conv2d(x.as_tensor(), w.as_tensor(), stride, (pad, pad)).expect("ours");
-            let theirs = x.as_tensor().conv2d(w.as_tensor(), pad, stride, 1, 1).expect("candle");
-            assert_eq!(ours.dims(), theirs.dims());
-            assert!(max_diff(&ours, &theirs) < 1e-4, "forward, stride {stride} pad {pad} k {k}");
-            // candle's conv2d gradients are right (its conv1d's are not); compare against them.
+            let (xt, wt) = (x.as_tensor(), w.as_tensor());
+            let ours = if relu { conv2d_relu(xt, wt, stride, (pad, pad)) } else { conv2d(xt, wt, stride, (pad, pad)) };
+            let ours = ours.expect("ours");
+            let theirs = xt.conv2d(wt, pad, stride, 1, 1).expect("candle");
+            let theirs = if relu { theirs.relu().expect("relu") } else { theirs };
+            let case = format!("stride {stride} pad {pad} k {k} {size}x{size_w} batch {batch} relu {relu}");
+            assert_eq!(ours.dims(), theirs.dims(), "{case}");
+            assert!(max_diff(&ours, &theirs) < 1e-4, "forward, {case}");
+            // Linear in x and in w, so the gradients of <conv(x, w), probe> are the adjoints:
+            // <grad_x, dx> = <conv(dx, w), probe> and <grad_w, dw> = <conv(x, dw), probe>.
             let probe = Tensor::randn(0f32, 1.0, ours.dims(), &dev).expect("probe");
-            let g_ours = (ours * &probe).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
-            let g_theirs = (theirs * &probe).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
-            for var in [&x, &w] {
-                let (a, b) = (g_ours.get(var).expect("grad"), g_theirs.get(var).expect("grad"));
-                assert!(max_diff(a, b) < 1e-3, "gradient, stride {stride} pad {pad} k {k}");
+            let (dx, dw) = (xt.randn_like(0.0, 1.0).expect("dx"), wt.randn_like(0.0, 1.0).expect("dw"));
+            let dot = |a: &Tensor, b: &Tensor| (a * b).and_then(|t| t.sum_all()?.to_scalar::<f32>()).expect("dot");
+            if !relu {
+                let grads = (ours.clone() * &probe).and_then(|t| t.sum_all()?.backward()).expect("bwd");
+                let (gx, gw) = (grads.get(&x).expect("gx"), grads.get(&w).expect("gw"));
+                let along_x = dot(&conv2d(&dx, wt, stride, (pad, pad)).expect("conv"), &probe);
+                let along_w = dot(&conv2d(xt, &dw, stride, (pad, pad)).expect("conv"), &probe);
+                assert!((dot(gx, &dx) - along_x).abs() < 1e-3 * along_x.abs().max(1.0), "adjoint in x, {case}");
+                assert!((dot(gw, &dw) - along_w).abs() < 1e-3 * along_w.abs().max(1.0), "adjoint in w, {case}");
+            }
+            // candle's conv2d gradients are right for square images (its conv1d's are not, and
+            // its conv2d backward fails on some non-square ones); compare against them there.
+            if size == size_w {
+                let g_ours = (ours * &probe).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+                let g_theirs = (theirs * &probe).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+                for var in [&x, &w] {
+                    let (a, b) = (g_ours.get(var).expect("grad"), g_theirs.get(var).expect("grad"));
+                    assert!(max_diff(a, b) < 1e-3, "gradient, {case}");
+                }
             }
         }
+    }
+
+    #[test]
+    fn an_input_nothing_trains_gets_no_gradient() {
+        let dev = Device::Cpu;
+        let x = Tensor::randn(0f32, 1.0, (2, 3, 6, 6), &dev).expect("x");
+        let w = Var::from_tensor(&Tensor::randn(0f32, 0.3, (4, 3, 3, 3), &dev).expect("w")).expect("var");
+        let grads = conv2d_relu(&x, w.as_tensor(), 2, (1, 1)).and_then(|y| y.sum_all()?.backward()).expect("bwd");
+        assert!(grads.get(&x).is_none());
+        assert!(grads.get(w.as_tensor()).is_some());
+    }
+
+    #[test]
+    fn results_do_not_depend_on_the_thread_count() {
+        let dev = Device::Cpu;
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (6, 8, 16, 16), &dev).expect("x")).expect("var");
+        let w = Var::from_tensor(&Tensor::randn(0f32, 0.3, (16, 8, 3, 3), &dev).expect("w")).expect("var");
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+            pool.install(|| {
+                let y = conv2d_relu(x.as_tensor(), w.as_tensor(), 2, (1, 1)).expect("y");
+                let grads = (y.sqr().and_then(|s| s.sum_all())).and_then(|l| l.backward()).expect("bwd");
+                [y, grads.get(&x).expect("gx").clone(), grads.get(&w).expect("gw").clone()]
+                    .map(|t| t.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("values"))
+            })
+        };
+        assert_eq!(run(1), run(2));
     }
 
     #[test]

@@ -2,69 +2,141 @@
 //! per finger from 1D convolutions over its taxels, fused by a transformer decoder whose learned
 //! query tokens attend to the view and tactile tokens; the queries become the latent state x_t.
 
+use crate::group_norm::GroupNorm;
 use crate::layers::{Conv2d, DecoderLayer, LayerNorm, ResidualBlock2d, conv1d_same, groups_for};
 use crate::{PolicyError, Result};
 use candle_core::{D, Module, Tensor};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
-/// A ResNet-style image trunk: a stride-2 stem, residual stages (the first block of each halves
-/// the resolution), global average pooling and a linear projection.
+/// How a CNN turns its last feature map into a vector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Pooling {
+    /// The mean over positions: keeps what is in view, loses where it is.
+    Average,
+    /// Spatial softmax (Levine et al.; Diffusion Policy's and robomimic's image encoders): a 1x1
+    /// convolution to `keypoints` maps, a softmax over each map's positions, and each map's
+    /// expected (x, y) in [-1, 1]. Keeps where things are, which grasping needs.
+    SpatialSoftmax { keypoints: usize },
+}
+
+/// A ResNet-style image trunk: a stride-2 stem, residual stages (the first block of each has its
+/// stage's stride), a pooling and a linear projection.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CnnConfig {
     /// Output channels of the stem and of each stage.
     pub channels: Vec<usize>,
+    /// Stride of each stage's first block (one per stage: `channels.len() - 1` values).
+    pub stage_strides: Vec<usize>,
     /// Residual blocks per stage.
     pub blocks_per_stage: usize,
+    pub pooling: Pooling,
 }
 
 impl CnnConfig {
-    /// Sized for a 2-core CPU: 16-32-64-128 channels, one block a stage.
+    /// Sized for a 2-core CPU: 16-32-64-128 channels, one block a stage, and the last stage at
+    /// the resolution of the one before so that a 32 px image leaves a 4x4 map for the keypoints.
     pub fn small() -> Self {
-        Self { channels: vec![16, 32, 64, 128], blocks_per_stage: 1 }
+        Self {
+            channels: vec![16, 32, 64, 128],
+            stage_strides: vec![2, 2, 1],
+            blocks_per_stage: 1,
+            pooling: Pooling::SpatialSoftmax { keypoints: 32 },
+        }
     }
 
-    /// ResNet-18's widths and depth: 64-64-128-256-512, two blocks a stage.
+    /// ResNet-18's widths and depth (64-64-128-256-512, two blocks a stage), with Diffusion
+    /// Policy's 32-keypoint spatial softmax in place of global average pooling.
     pub fn resnet18() -> Self {
-        Self { channels: vec![64, 64, 128, 256, 512], blocks_per_stage: 2 }
+        Self {
+            channels: vec![64, 64, 128, 256, 512],
+            stage_strides: vec![1, 2, 2, 2],
+            blocks_per_stage: 2,
+            pooling: Pooling::SpatialSoftmax { keypoints: 32 },
+        }
     }
+
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(PolicyError::Config(m));
+        if self.channels.is_empty() || self.channels.contains(&0) {
+            return bad(format!("CNN channels must be positive, got {:?}", self.channels));
+        }
+        if self.stage_strides.len() + 1 != self.channels.len() || self.stage_strides.contains(&0) {
+            return bad(format!(
+                "CNN stage_strides {:?} must give a positive stride for each of the {} stages",
+                self.stage_strides,
+                self.channels.len() - 1
+            ));
+        }
+        if self.pooling == (Pooling::SpatialSoftmax { keypoints: 0 }) {
+            return bad("spatial softmax needs at least one keypoint".into());
+        }
+        Ok(())
+    }
+}
+
+/// Spatial softmax over [B, C, H, W] maps: [B, 2C], each map's expected x then y in [-1, 1].
+pub fn spatial_softmax(maps: &Tensor) -> Result<Tensor> {
+    let (b, c, h, w) = maps.dims4()?;
+    let grid = |n: usize| -> Result<Vec<f32>> {
+        Ok((0..n).map(|i| if n == 1 { 0.0 } else { -1.0 + 2.0 * i as f32 / (n - 1) as f32 }).collect())
+    };
+    let (xs, ys) = (grid(w)?, grid(h)?);
+    let position: Vec<f32> = (0..h * w).flat_map(|i| [xs[i % w], ys[i / w]]).collect();
+    let position = Tensor::from_vec(position, (h * w, 2), maps.device())?;
+    // The differentiable softmax (candle's softmax_last_dim drops gradients).
+    let weights = candle_nn::ops::softmax(&maps.reshape((b * c, h * w))?, D::Minus1)?;
+    Ok(weights.matmul(&position)?.reshape((b, 2 * c))?)
 }
 
 #[derive(Debug, Clone)]
 pub struct Cnn {
     stem: Conv2d,
-    stem_norm: candle_nn::GroupNorm,
+    stem_norm: GroupNorm,
     blocks: Vec<ResidualBlock2d>,
+    /// The 1x1 convolution to keypoint maps, for spatial softmax pooling.
+    keypoints: Option<Conv2d>,
     proj: candle_nn::Linear,
 }
 
 impl Cnn {
     pub fn new(config: &CnnConfig, out_dim: usize, vb: VarBuilder) -> Result<Self> {
+        config.validate()?;
         let Some((&stem_ch, stages)) = config.channels.split_first() else {
             return Err(PolicyError::Config("a CNN needs at least one channel count".into()));
         };
         let stem = Conv2d::new(3, stem_ch, 3, 2, 1, vb.pp("stem"))?;
-        let stem_norm = candle_nn::group_norm(groups_for(stem_ch), stem_ch, 1e-5, vb.pp("stem_norm"))?;
+        let stem_norm = GroupNorm::new(groups_for(stem_ch), stem_ch, 1e-5, vb.pp("stem_norm"))?.with_relu();
         let mut blocks = Vec::new();
         let mut input = stem_ch;
-        for (s, &output) in stages.iter().enumerate() {
+        for (s, (&output, &stage_stride)) in stages.iter().zip(&config.stage_strides).enumerate() {
             for b in 0..config.blocks_per_stage.max(1) {
-                let stride = if b == 0 { 2 } else { 1 };
+                let stride = if b == 0 { stage_stride } else { 1 };
                 blocks.push(ResidualBlock2d::new(input, output, stride, vb.pp(format!("stage{s}.block{b}")))?);
                 input = output;
             }
         }
-        let proj = candle_nn::linear(input, out_dim, vb.pp("proj"))?;
-        Ok(Self { stem, stem_norm, blocks, proj })
+        let (keypoints, pooled) = match config.pooling {
+            Pooling::Average => (None, input),
+            Pooling::SpatialSoftmax { keypoints } => {
+                (Some(Conv2d::new(input, keypoints, 1, 1, 0, vb.pp("keypoints"))?), 2 * keypoints)
+            }
+        };
+        let proj = candle_nn::linear(pooled, out_dim, vb.pp("proj"))?;
+        Ok(Self { stem, stem_norm, blocks, keypoints, proj })
     }
 
     /// Images [B, 3, H, W] in [0, 1] to features [B, out_dim].
     pub fn forward(&self, images: &Tensor) -> Result<Tensor> {
-        let mut x = self.stem_norm.forward(&self.stem.forward(&((images - 0.5)? * 2.0)?)?)?.relu()?;
+        let mut x = self.stem_norm.forward(&self.stem.forward(&((images - 0.5)? * 2.0)?)?)?;
         for block in &self.blocks {
             x = block.forward(&x)?;
         }
-        let pooled = x.mean(D::Minus1)?.mean(D::Minus1)?;
+        let pooled = match &self.keypoints {
+            None => x.mean(D::Minus1)?.mean(D::Minus1)?,
+            Some(keypoints) => spatial_softmax(&keypoints.forward(&x)?)?,
+        };
         Ok(self.proj.forward(&pooled)?)
     }
 }
@@ -144,10 +216,7 @@ impl EncoderConfig {
         if self.tactile && (self.fingers == 0 || self.taxels == 0) {
             return bad("tactile input needs fingers and taxels".into());
         }
-        if self.cnn.channels.is_empty() {
-            return bad("the CNN needs channels".into());
-        }
-        Ok(())
+        self.cnn.validate()
     }
 }
 
@@ -282,5 +351,42 @@ impl ViTacT {
         }
         let queries = self.norm.forward(&queries)?.reshape((b, ()))?;
         Ok(self.out.forward(&queries)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn spatial_softmax_gives_each_maps_expected_position() {
+        // Map 0 peaks at row 0, column 2 of a 2x3 grid (x = 1, y = -1); map 1 is flat (centre).
+        // Map 2 weighs columns 0 and 1 of row 1 equally: x = (-1 + 0) / 2, y = 1.
+        let (peak, low) = (30f32, -30f32);
+        let maps = Tensor::new(
+            &[[
+                [[low, low, peak], [low, low, low]],
+                [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+                [[low, low, low], [peak, peak, low]],
+            ]],
+            &Device::Cpu,
+        )
+        .expect("maps");
+        let got = spatial_softmax(&maps).expect("pool").flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("v");
+        let want = [1.0, -1.0, 0.0, 0.0, -0.5, 1.0];
+        for (g, w) in got.iter().zip(want) {
+            assert!((g - w).abs() < 1e-5, "{got:?} != {want:?}");
+        }
+    }
+
+    #[test]
+    fn cnn_configs_with_mismatched_strides_or_no_keypoints_are_refused() {
+        let mut config = CnnConfig::small();
+        config.stage_strides.pop();
+        assert!(matches!(config.validate(), Err(PolicyError::Config(m)) if m.contains("stage_strides")));
+        let config = CnnConfig { pooling: Pooling::SpatialSoftmax { keypoints: 0 }, ..CnnConfig::small() };
+        assert!(matches!(config.validate(), Err(PolicyError::Config(m)) if m.contains("keypoint")));
+        assert!(CnnConfig::small().validate().is_ok() && CnnConfig::resnet18().validate().is_ok());
     }
 }

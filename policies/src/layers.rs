@@ -210,9 +210,9 @@ pub fn groups_for(channels: usize) -> usize {
 #[derive(Debug, Clone)]
 pub struct ResidualBlock2d {
     conv1: Conv2d,
-    norm1: candle_nn::GroupNorm,
+    norm1: GroupNorm,
     conv2: Conv2d,
-    norm2: candle_nn::GroupNorm,
+    norm2: GroupNorm,
     skip: Option<Conv2d>,
 }
 
@@ -226,9 +226,9 @@ impl ResidualBlock2d {
         };
         Ok(Self {
             conv1: conv(input, output, stride, vb.pp("conv1"))?,
-            norm1: candle_nn::group_norm(groups_for(output), output, 1e-5, vb.pp("norm1"))?,
+            norm1: GroupNorm::new(groups_for(output), output, 1e-5, vb.pp("norm1"))?.with_relu(),
             conv2: conv(output, output, 1, vb.pp("conv2"))?,
-            norm2: candle_nn::group_norm(groups_for(output), output, 1e-5, vb.pp("norm2"))?,
+            norm2: GroupNorm::new(groups_for(output), output, 1e-5, vb.pp("norm2"))?,
             skip,
         })
     }
@@ -236,7 +236,7 @@ impl ResidualBlock2d {
 
 impl Module for ResidualBlock2d {
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        let h = self.norm1.forward(&self.conv1.forward(xs)?)?.relu()?;
+        let h = self.norm1.forward(&self.conv1.forward(xs)?)?;
         let h = self.norm2.forward(&self.conv2.forward(&h)?)?;
         let skip = match &self.skip {
             Some(conv) => conv.forward(xs)?,
@@ -247,6 +247,7 @@ impl Module for ResidualBlock2d {
 }
 
 pub use crate::conv::{Conv1d, Conv2d, conv1d_same};
+pub use crate::group_norm::GroupNorm;
 
 #[cfg(test)]
 mod tests {

@@ -1,7 +1,7 @@
 //! The 1D conditional U-Net of Diffusion Policy (Chi et al.): residual Conv1d blocks over the
 //! action horizon, FiLM-conditioned on the diffusion step and the observation features.
 
-use crate::layers::{Conv1d, groups_for, mish};
+use crate::layers::{Conv1d, GroupNorm, groups_for, mish};
 use crate::{PolicyError, Result};
 use candle_core::{D, Module, Tensor};
 use candle_nn::VarBuilder;
@@ -47,14 +47,14 @@ impl UnetConfig {
 #[derive(Debug, Clone)]
 struct ConvBlock {
     conv: Conv1d,
-    norm: candle_nn::GroupNorm,
+    norm: GroupNorm,
 }
 
 impl ConvBlock {
     fn new(input: usize, output: usize, kernel: usize, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
             conv: Conv1d::new(input, output, kernel, kernel / 2, 1, vb.pp("conv"))?,
-            norm: candle_nn::group_norm(groups_for(output), output, 1e-5, vb.pp("norm"))?,
+            norm: GroupNorm::new(groups_for(output), output, 1e-5, vb.pp("norm"))?,
         })
     }
 

@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 use candle_core::{Device, Tensor, Var};
-use policies::encoder::{CnnConfig, EncoderConfig, EncoderInput};
+use policies::encoder::{CnnConfig, EncoderConfig, EncoderInput, Pooling};
 use policies::params::Params;
 use policies::rng::Rng;
 
@@ -10,7 +10,12 @@ pub fn tiny_encoder(shared_cnn: bool, tactile: bool) -> EncoderConfig {
     EncoderConfig {
         views: 3,
         shared_cnn,
-        cnn: CnnConfig { channels: vec![8, 16], blocks_per_stage: 1 },
+        cnn: CnnConfig {
+            channels: vec![8, 16],
+            stage_strides: vec![2],
+            blocks_per_stage: 1,
+            pooling: Pooling::SpatialSoftmax { keypoints: 4 },
+        },
         tactile,
         fingers: 2,
         taxels: 16,

@@ -6,7 +6,7 @@ use candle_core::{DType, Device, Tensor};
 use common::tiny_encoder;
 use policies::PolicyError;
 use policies::checkpoint;
-use policies::encoder::{CnnConfig, EncoderInput, ViTacT};
+use policies::encoder::{CnnConfig, EncoderInput, Pooling, ViTacT};
 use policies::params::Params;
 use policies::policy::PolicyConfig;
 use policies::train::{
@@ -94,7 +94,12 @@ fn config(encoder: EncoderSetup, frames: &dyn FrameSource) -> TrainConfig {
 fn baseline() -> EncoderSetup {
     EncoderSetup::Baseline(BaselineConfig {
         views: 3,
-        cnn: CnnConfig { channels: vec![8, 16], blocks_per_stage: 1 },
+        cnn: CnnConfig {
+            channels: vec![8, 16],
+            stage_strides: vec![2],
+            blocks_per_stage: 1,
+            pooling: Pooling::SpatialSoftmax { keypoints: 4 },
+        },
         feature_dim: 8,
         taxels: 32,
     })

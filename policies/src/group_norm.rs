@@ -1,0 +1,305 @@
+//! Group normalisation as one op with its own backward, optionally followed by a ReLU. candle_nn's
+//! GroupNorm is a chain of about ten elementwise and reduction ops (each a pass over the tensor,
+//! and as many again backward), and every convolution of the encoder and the U-Net is followed by
+//! one: fused, each direction is two passes.
+
+use crate::parallel::{for_each_chunk, map_chunks};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor};
+use candle_nn::VarBuilder;
+
+/// GroupNorm over [B, C, ...] with a per-channel scale and shift, candle_nn's parameter names
+/// (`weight`, `bias`) and initialisation; [`GroupNorm::with_relu`] adds a fused ReLU.
+#[derive(Debug, Clone)]
+pub struct GroupNorm {
+    weight: Tensor,
+    bias: Tensor,
+    groups: usize,
+    eps: f32,
+    relu: bool,
+}
+
+impl GroupNorm {
+    pub fn new(groups: usize, channels: usize, eps: f32, vb: VarBuilder) -> Result<Self> {
+        if groups == 0 || !channels.is_multiple_of(groups) {
+            candle_core::bail!("GroupNorm: {channels} channels do not split into {groups} groups");
+        }
+        let weight = vb.get_with_hints(channels, "weight", candle_nn::Init::Const(1.0))?;
+        let bias = vb.get_with_hints(channels, "bias", candle_nn::Init::Const(0.0))?;
+        Ok(Self { weight, bias, groups, eps, relu: false })
+    }
+
+    /// The same norm followed by a ReLU, in the same pass.
+    pub fn with_relu(self) -> Self {
+        Self { relu: true, ..self }
+    }
+}
+
+impl Module for GroupNorm {
+    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
+        let channels = xs.dims().get(1).copied().unwrap_or(0);
+        if xs.rank() < 2 || channels != self.weight.dim(0)? {
+            candle_core::bail!("GroupNorm of {} channels applied to {:?}", self.weight.dim(0)?, xs.dims());
+        }
+        if xs.dtype() != candle_core::DType::F32 {
+            candle_core::bail!("GroupNorm is implemented for f32 tensors, got {:?}", xs.dtype());
+        }
+        let op = GroupNormOp { groups: self.groups, eps: self.eps, relu: self.relu };
+        xs.contiguous()?.apply_op3(&self.weight, &self.bias, op)
+    }
+}
+
+/// Mean and 1 / std of one group, accumulated in f64.
+fn statistics(x: &[f32], eps: f32) -> (f32, f32) {
+    let n = x.len() as f64;
+    let mean = x.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
+    let var = x.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n;
+    (mean as f32, (1.0 / (var + f64::from(eps)).sqrt()) as f32)
+}
+
+fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
+    let Some((start, end)) = layout.contiguous_offsets() else {
+        candle_core::bail!("GroupNorm needs contiguous inputs")
+    };
+    Ok(&storage.as_slice::<f32>()?[start..end])
+}
+
+/// The geometry of a [B, C, S...] tensor split into groups of channels.
+#[derive(Debug, Clone, Copy)]
+struct Groups {
+    groups: usize,
+    channels: usize,
+    /// Elements per channel of one sample.
+    spatial: usize,
+}
+
+impl Groups {
+    fn of(dims: &[usize], groups: usize) -> Self {
+        Self { groups, channels: dims[1], spatial: dims[2..].iter().product() }
+    }
+
+    fn per_group(&self) -> usize {
+        self.channels / self.groups * self.spatial
+    }
+
+    /// The first channel of group block `index` (blocks run over samples, then groups).
+    fn first_channel(&self, index: usize) -> usize {
+        index % self.groups * (self.channels / self.groups)
+    }
+}
+
+struct GroupNormOp {
+    groups: usize,
+    eps: f32,
+    relu: bool,
+}
+
+impl CustomOp3 for GroupNormOp {
+    fn name(&self) -> &'static str {
+        if self.relu { "group-norm-relu" } else { "group-norm" }
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, weight, bias) = (contiguous_f32(xs, xl)?, contiguous_f32(ws, wl)?, contiguous_f32(bs, bl)?);
+        let geometry = Groups::of(xl.dims(), self.groups);
+        let spatial = geometry.spatial;
+        let mut y = vec![0f32; x.len()];
+        let per_group = geometry.per_group();
+        for_each_chunk(&mut y, per_group, |index, y| {
+            let x = &x[index * per_group..][..per_group];
+            let (mean, rstd) = statistics(x, self.eps);
+            let first = geometry.first_channel(index);
+            for (c, (y, x)) in y.chunks_exact_mut(spatial).zip(x.chunks_exact(spatial)).enumerate() {
+                let (scale, shift) = (rstd * weight[first + c], bias[first + c] - mean * rstd * weight[first + c]);
+                for (y, &x) in y.iter_mut().zip(x) {
+                    let v = x * scale + shift;
+                    *y = if self.relu { v.max(0.0) } else { v };
+                }
+            }
+        });
+        Ok((CpuStorage::F32(y), xl.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        _bias: &Tensor,
+        y: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let grad = grad.contiguous()?;
+        let grad = if self.relu { grad.apply_op2_no_bwd(y, &ReluMask)? } else { grad };
+        let packed = x.apply_op3_no_bwd(weight, &grad, &GroupNormGrad { groups: self.groups, eps: self.eps })?;
+        let (n, channels) = (x.elem_count(), weight.dim(0)?);
+        Ok((
+            Some(packed.narrow(0, 0, n)?.reshape(x.shape())?),
+            Some(packed.narrow(0, n, channels)?),
+            Some(packed.narrow(0, n + channels, channels)?),
+        ))
+    }
+}
+
+/// The incoming gradient where the ReLU's output was positive, zero elsewhere.
+struct ReluMask;
+
+impl CustomOp2 for ReluMask {
+    fn name(&self) -> &'static str {
+        "relu-mask"
+    }
+
+    fn cpu_fwd(&self, gs: &CpuStorage, gl: &Layout, ys: &CpuStorage, yl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (g, y) = (contiguous_f32(gs, gl)?, contiguous_f32(ys, yl)?);
+        let mut masked = g.to_vec();
+        // One chunk per sample (a divisor of the length).
+        let sample = g.len() / gl.dims().first().copied().unwrap_or(1).max(1);
+        for_each_chunk(&mut masked, sample.max(1), |index, chunk| {
+            let y = &y[index * chunk.len()..][..chunk.len()];
+            chunk.iter_mut().zip(y).filter(|(_, y)| **y <= 0.0).for_each(|(g, _)| *g = 0.0);
+        });
+        Ok((CpuStorage::F32(masked), gl.shape().clone()))
+    }
+}
+
+/// GroupNorm's gradients from (x, weight, output gradient), packed into one vector: the input's,
+/// then the weight's, then the bias's. With x_hat the normalised input and g = grad * weight,
+/// dx = rstd * (g - mean(g) - x_hat * mean(g * x_hat)) over each group.
+struct GroupNormGrad {
+    groups: usize,
+    eps: f32,
+}
+
+impl CustomOp3 for GroupNormGrad {
+    fn name(&self) -> &'static str {
+        "group-norm-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, weight, grad) = (contiguous_f32(xs, xl)?, contiguous_f32(ws, wl)?, contiguous_f32(gs, gl)?);
+        let geometry = Groups::of(xl.dims(), self.groups);
+        let (spatial, per_group) = (geometry.spatial, geometry.per_group());
+        let mut packed = vec![0f32; x.len() + 2 * geometry.channels];
+        let (dx, params) = packed.split_at_mut(x.len());
+        // Each group block gives its input gradient and its channels' (weight, bias) partial sums.
+        let partials: Vec<Vec<(f32, f32)>> = map_chunks(dx, per_group, |index, dx| {
+            let (x, grad) = (&x[index * per_group..][..per_group], &grad[index * per_group..][..per_group]);
+            let (mean, rstd) = statistics(x, self.eps);
+            let first = geometry.first_channel(index);
+            let (mut sum_g, mut sum_g_xhat) = (0f64, 0f64);
+            let channel_sums = x
+                .chunks_exact(spatial)
+                .zip(grad.chunks_exact(spatial))
+                .enumerate()
+                .map(|(c, (x, grad))| {
+                    let (mut d_weight, mut d_bias) = (0f32, 0f32);
+                    for (&x, &g) in x.iter().zip(grad) {
+                        let x_hat = (x - mean) * rstd;
+                        d_weight += g * x_hat;
+                        d_bias += g;
+                    }
+                    sum_g += f64::from(d_bias * weight[first + c]);
+                    sum_g_xhat += f64::from(d_weight * weight[first + c]);
+                    (d_weight, d_bias)
+                })
+                .collect();
+            let n = per_group as f64;
+            let (mean_g, mean_g_xhat) = ((sum_g / n) as f32, (sum_g_xhat / n) as f32);
+            for (c, (dx, (x, grad))) in
+                dx.chunks_exact_mut(spatial).zip(x.chunks_exact(spatial).zip(grad.chunks_exact(spatial))).enumerate()
+            {
+                let w = weight[first + c];
+                for (dx, (&x, &g)) in dx.iter_mut().zip(x.iter().zip(grad)) {
+                    let x_hat = (x - mean) * rstd;
+                    *dx = rstd * (g * w - mean_g - x_hat * mean_g_xhat);
+                }
+            }
+            channel_sums
+        });
+        // Summed over the batch in a fixed order, so the result does not depend on the threads.
+        let (d_weight, d_bias) = params.split_at_mut(geometry.channels);
+        for (index, sums) in partials.iter().enumerate() {
+            let first = geometry.first_channel(index);
+            for (c, &(w, b)) in sums.iter().enumerate() {
+                d_weight[first + c] += w;
+                d_bias[first + c] += b;
+            }
+        }
+        let len = packed.len();
+        Ok((CpuStorage::F32(packed), Shape::from(len)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{D, DType, Device, Var};
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b).and_then(|d| d.abs()?.flatten_all()?.max(D::Minus1)?.to_scalar()).expect("diff")
+    }
+
+    #[test]
+    fn matches_candle_nn_group_norm_and_its_gradients_with_and_without_relu() {
+        let dev = Device::Cpu;
+        for (dims, groups) in [(vec![3, 8, 5, 4], 4), (vec![2, 6, 7], 3), (vec![4, 4, 3, 3], 1)] {
+            for relu in [false, true] {
+                let channels = dims[1];
+                let x =
+                    Var::from_tensor(&(Tensor::randn(0f32, 2.0, dims.as_slice(), &dev).expect("x") + 0.5).expect("x"))
+                        .expect("var");
+                let varmap = candle_nn::VarMap::new();
+                let vb = candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+                let ours = GroupNorm::new(groups, channels, 1e-5, vb.pp("ours")).expect("ours");
+                let ours = if relu { ours.with_relu() } else { ours };
+                // Shared, non-trivial scale and shift for both.
+                let scale = Var::from_tensor(&Tensor::randn(1f32, 0.5, channels, &dev).expect("w")).expect("var");
+                let shift = Var::from_tensor(&Tensor::randn(0f32, 0.5, channels, &dev).expect("b")).expect("var");
+                let ours = GroupNorm { weight: scale.as_tensor().clone(), bias: shift.as_tensor().clone(), ..ours };
+                let theirs = candle_nn::GroupNorm::new(
+                    scale.as_tensor().clone(),
+                    shift.as_tensor().clone(),
+                    channels,
+                    groups,
+                    1e-5,
+                )
+                .expect("theirs");
+                let a = ours.forward(x.as_tensor()).expect("forward");
+                let b = theirs.forward(x.as_tensor()).expect("forward");
+                let b = if relu { b.relu().expect("relu") } else { b };
+                let case = format!("{dims:?} groups {groups} relu {relu}");
+                assert!(max_diff(&a, &b) < 1e-4, "forward, {case}");
+                let probe = Tensor::randn(0f32, 1.0, a.dims(), &dev).expect("probe");
+                let ga = (a * &probe).and_then(|t| t.sum_all()?.backward()).expect("bwd");
+                let gb = (b * &probe).and_then(|t| t.sum_all()?.backward()).expect("bwd");
+                for (var, name) in [(&x, "x"), (&scale, "weight"), (&shift, "bias")] {
+                    let (ga, gb) = (ga.get(var).expect("grad"), gb.get(var).expect("grad"));
+                    assert!(max_diff(ga, gb) < 1e-3, "gradient of {name}, {case}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn refuses_channels_that_do_not_split_into_groups_and_mismatched_inputs() {
+        let vb = candle_nn::VarBuilder::zeros(DType::F32, &Device::Cpu);
+        assert!(GroupNorm::new(3, 8, 1e-5, vb.clone()).is_err());
+        let norm = GroupNorm::new(2, 8, 1e-5, vb).expect("norm");
+        let wrong = Tensor::zeros((2, 6, 4), DType::F32, &Device::Cpu).expect("x");
+        assert!(norm.forward(&wrong).is_err());
+    }
+}

@@ -1,0 +1,26 @@
+//! Work split over rayon's threads only where it pays: waking the pool costs tens of microseconds,
+//! more than a whole small op at inference (batch 1), so small tensors stay on the calling thread.
+
+use rayon::prelude::*;
+
+/// Elements below which an op runs on the calling thread.
+const PARALLEL_MIN: usize = 1 << 15;
+
+/// `f(index, chunk)` for every `chunk_len` chunk of `data`, in parallel for large data; the
+/// results in chunk order. Chunks are independent, so the result does not depend on the threads.
+pub(crate) fn map_chunks<T: Send, R: Send>(
+    data: &mut [T],
+    chunk_len: usize,
+    f: impl Fn(usize, &mut [T]) -> R + Sync + Send,
+) -> Vec<R> {
+    if data.len() >= PARALLEL_MIN {
+        data.par_chunks_exact_mut(chunk_len).enumerate().map(|(i, c)| f(i, c)).collect()
+    } else {
+        data.chunks_exact_mut(chunk_len).enumerate().map(|(i, c)| f(i, c)).collect()
+    }
+}
+
+/// [`map_chunks`] for its side effects.
+pub(crate) fn for_each_chunk<T: Send>(data: &mut [T], chunk_len: usize, f: impl Fn(usize, &mut [T]) + Sync + Send) {
+    map_chunks(data, chunk_len, f);
+}
