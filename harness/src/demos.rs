@@ -3,7 +3,7 @@
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use datasets::{Dataset, DatasetSpec, DatasetWriter, Frame, Image, Recording};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use scenarios::{CameraName, DemoStyle, Object, Outcome, SeedDomain, Task, episode_seed};
 use sim::demo::{DemoEpisode, record_demo};
 use sim::{Env, RgbImage, SimConfig};
@@ -90,11 +90,7 @@ pub fn run(args: DemosArgs) -> Result<()> {
     }
     let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
     let total = (objects.len() * args.per_object) as u64;
-    let bar = ProgressBar::new(total).with_position(writer.episodes_done() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} demos [{bar:30}] {pos}/{len} {per_sec} eta {eta} {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = crate::progress::bar(total, "demos", "per_sec").with_position(writer.episodes_done() as u64);
     let mut attempts: BTreeMap<Object, u64> = BTreeMap::new();
     for (k, &object) in objects.iter().enumerate() {
         let kept_before = writer.episodes_done().saturating_sub(k * args.per_object).min(args.per_object);

@@ -201,7 +201,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
         gif_dir: Some(args.out.clone()),
         threads,
     };
-    let bar = ProgressBar::new(args.trials).with_message(format!("eval {} {}", args.task, args.object));
+    let bar =
+        crate::progress::bar(args.trials, "eval", "per_sec").with_message(format!("{} {}", args.task, args.object));
     let rows = evaluate(&plan, &bar)?;
     bar.finish_and_clear();
     let path = args.out.join("trials.csv");

@@ -4,7 +4,6 @@
 use anyhow::{Context, Result};
 use candle_core::{Device, Tensor};
 use datasets::Dataset;
-use indicatif::ProgressBar;
 use policies::encoder::EncoderInput;
 use policies::train::{FrameSource, TactileNorm};
 
@@ -47,7 +46,7 @@ impl Frames {
             width: spec.image_width,
             height: spec.image_height,
         };
-        let bar = ProgressBar::new(episodes as u64).with_message("loading episodes");
+        let bar = crate::progress::bar(episodes as u64, "load", "per_sec").with_message("episodes");
         for episode in 0..episodes {
             let start = frames.images.len();
             for frame in dataset.read_episode(episode)? {

@@ -5,6 +5,7 @@ mod demos;
 mod eval;
 mod frames;
 mod pretrain;
+mod progress;
 mod scene;
 mod sweep;
 mod train;

@@ -4,7 +4,6 @@ use crate::frames::Frames;
 use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
 use datasets::Dataset;
-use indicatif::{ProgressBar, ProgressStyle};
 use policies::encoder::{EncoderConfig, EncoderInput};
 use policies::pretrain::{Method, PretrainConfig, PretrainData, pretrain};
 use policies::rng::Rng;
@@ -117,11 +116,11 @@ pub fn run(args: PretrainArgs) -> Result<()> {
     config.checkpoint_every = args.checkpoint_every;
     config.validate()?;
     let frames = Frames::load(&dataset, dataset.episodes().len())?;
-    let bar = ProgressBar::new(config.steps);
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} pretrain [{bar:30}] {pos}/{len} {per_sec} eta {eta} {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let label = match args.method {
+        MethodArg::Jif => "pretrain jif",
+        MethodArg::Tcl => "pretrain tcl",
+    };
+    let bar = crate::progress::bar(config.steps, label, "per_sec");
     pretrain(&config, &frames, &args.out, |row| {
         bar.set_position(row.step);
         bar.set_message(format!("loss {:.4}", row.loss));

@@ -5,7 +5,6 @@ use crate::frames::Frames;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use datasets::Dataset;
-use indicatif::{ProgressBar, ProgressStyle};
 use policies::checkpoint;
 use policies::encoder::EncoderConfig;
 use policies::policy::PolicyConfig;
@@ -239,13 +238,7 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
         checkpoint_every: plan.checkpoint_every,
     };
     config.validate()?;
-    let bar = ProgressBar::new(config.steps);
-    bar.set_style(
-        ProgressStyle::with_template(&format!(
-            "{{spinner}} {label} [{{bar:30}}] {{pos}}/{{len}} {{per_sec}} eta {{eta}} {{msg}}"
-        ))
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = crate::progress::bar(config.steps, label, "per_sec");
     train_policy(&config, &data, weights.as_ref(), out, |row| {
         bar.set_position(row.step);
         bar.set_message(format!("loss {:.4}", row.loss));

@@ -102,11 +102,14 @@ pub struct SweepConfig {
     /// What the policies predict: `absolute` end-effector targets or the recorded `delta`s.
     pub action_targets: ActionTargets,
     pub train_steps: u64,
+    /// Training steps of the DP baseline, which trains its CNNs end to end: on the CPU presets a
+    /// step of it costs about ten of a policy on cached latents.
+    pub end_to_end_steps: u64,
     pub train_batch: usize,
     pub train_lr: f64,
     /// Rollout GIFs kept per cell.
     pub gifs_per_cell: u64,
-    /// Threads for demo generation and evaluation.
+    /// Threads for demo generation and evaluation, and encoders or policies made at once.
     pub threads: usize,
 }
 
@@ -133,12 +136,13 @@ impl SweepConfig {
             ablation_demos: vec![20],
             human_peg_demos: 40,
             model: ModelSize::Small,
-            pretrain_steps: 400,
+            pretrain_steps: 1500,
             pretrain_batch: 16,
             pretrain_lr: 3e-4,
             action_targets: ActionTargets::Absolute,
-            train_steps: 500,
-            train_batch: 32,
+            train_steps: 2000,
+            end_to_end_steps: 600,
+            train_batch: 64,
             train_lr: 1e-3,
             gifs_per_cell: 1,
             threads: 2,
@@ -157,6 +161,7 @@ impl SweepConfig {
                 pretrain_steps: 4,
                 pretrain_batch: 4,
                 train_steps: 6,
+                end_to_end_steps: 6,
                 train_batch: 4,
                 ..quick
             },
@@ -170,6 +175,7 @@ impl SweepConfig {
                 pretrain_steps: 20_000,
                 pretrain_batch: 64,
                 train_steps: 20_000,
+                end_to_end_steps: 20_000,
                 train_batch: 64,
                 train_lr: 1e-4,
                 gifs_per_cell: 3,
@@ -210,6 +216,7 @@ impl SweepConfig {
             ("trials", self.trials),
             ("pretrain_steps", self.pretrain_steps),
             ("train_steps", self.train_steps),
+            ("end_to_end_steps", self.end_to_end_steps),
             ("train_batch", self.train_batch as u64),
             ("threads", self.threads as u64),
         ];

@@ -230,7 +230,7 @@ impl Plan {
                 demos: cell.demos,
                 tactile: cell.tactile,
                 action_targets: config.action_targets,
-                steps: config.train_steps,
+                steps: if cell.method == Method::Dp { config.end_to_end_steps } else { config.train_steps },
                 batch: config.train_batch,
                 lr: config.train_lr,
                 seed: config.seed,
@@ -292,9 +292,21 @@ mod tests {
             plan.policy_of(&cell)
         };
         assert_ne!(of(Method::Dp), of(Method::DpState), "the oracle and DP, both without encoder, differ");
-        let cell = &plan.cells[0];
+        let steps = |method| match plan.artifact(&of(method)) {
+            Ok(Artifact::Policy(key)) => key.steps,
+            other => panic!("{method} has no policy: {other:?}"),
+        };
+        assert_eq!(steps(Method::Dp), config.end_to_end_steps, "DP trains its CNNs end to end");
+        assert_eq!(steps(Method::DpJif), config.train_steps);
+        assert_eq!(steps(Method::DpState), config.train_steps);
+        let cell = plan.cells.iter().find(|c| c.method == Method::DpJif).expect("a DP + JIF cell");
         let lineage = plan.lineage(&plan.policy_of(cell)).expect("lineage");
-        assert!(lineage.windows(2).all(|w| w[0].stage() <= w[1].stage()));
+        // Every artifact comes after the artifacts it is made from.
+        let position = |id: &str| lineage.iter().position(|a| plan.artifact(id).is_ok_and(|p| p == *a));
+        for (i, artifact) in lineage.iter().enumerate() {
+            assert!(artifact.parents().into_iter().all(|p| position(p).is_some_and(|at| at < i)));
+        }
+        assert_eq!(lineage.len(), 4, "robot demos, human demos, encoder, policy");
         let other = Plan::new(&SweepConfig { train_steps: 501, ..config.clone() });
         assert_ne!(plan.policy_of(cell), other.policy_of(cell), "a changed config is never served a stale policy");
         let same_encoder =

@@ -16,10 +16,11 @@ use clap::Args;
 use config::{ModelSize, Preset, SweepConfig};
 use datasets::Dataset;
 use grid::{Artifact, Cell, Plan};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 
 #[derive(Debug, Args)]
@@ -72,14 +73,7 @@ pub struct CellResult {
 pub type Timings = BTreeMap<String, f64>;
 
 fn bar(len: u64, stage: &str) -> ProgressBar {
-    let bar = ProgressBar::new(len);
-    bar.set_style(
-        ProgressStyle::with_template(&format!(
-            "{{spinner}} {stage:<9} [{{bar:30}}] {{pos}}/{{len}} elapsed {{elapsed}} eta {{eta}} {{msg}}"
-        ))
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    bar
+    crate::progress::bar(len, stage, "elapsed")
 }
 
 fn path_arg(path: &Path) -> Result<&str> {
@@ -168,6 +162,41 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
     }
 }
 
+/// Makes `items` on `workers` threads, each running one artifact at a time on a rayon pool of its
+/// own with one thread. The CPU presets' networks are small: a policy's training step is slower on
+/// two threads than on one, so two artifacts at once keep both cores busy where one would not.
+/// Each artifact's result does not depend on the threads it ran on. After a failure no further
+/// artifact is started, and the first error is returned.
+fn make_side_by_side<T: Sync>(
+    items: &[T],
+    workers: usize,
+    bar: &ProgressBar,
+    label: impl Fn(&T) -> String + Sync,
+    make: impl Fn(&T) -> Result<()> + Sync,
+) -> Result<()> {
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let work = || -> Result<()> {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+        while !failed.load(Ordering::SeqCst) {
+            let Some(artifact) = items.get(next.fetch_add(1, Ordering::SeqCst)) else { break };
+            bar.set_message(label(artifact));
+            if let Err(error) = pool.install(|| make(artifact)) {
+                failed.store(true, Ordering::SeqCst);
+                return Err(error);
+            }
+            bar.inc(1);
+        }
+        Ok(())
+    };
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers.clamp(1, items.len().max(1))).map(|_| scope.spawn(work)).collect();
+        handles
+            .into_iter()
+            .try_for_each(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a sweep worker panicked"))))
+    })
+}
+
 fn read_cell(path: &Path) -> Option<CellResult> {
     serde_json::from_slice(&std::fs::read(path).ok()?).ok()
 }
@@ -226,11 +255,10 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
         }
         let started = Instant::now();
         let stage_bar = bar(items.len() as u64, stage);
-        for artifact in items {
-            stage_bar.set_message(artifact.label());
-            make(artifact, config, cache, &plan)?;
-            stage_bar.inc(1);
-        }
+        // Demo generation spreads over the threads itself; encoders and policies are made side
+        // by side instead, one per thread.
+        let workers = if kind == 0 { 1 } else { config.threads };
+        make_side_by_side(&items, workers, &stage_bar, |a| a.label(), |a| make(a, config, cache, &plan))?;
         stage_bar.finish_and_clear();
         *timings.entry(stage.to_owned()).or_default() += started.elapsed().as_secs_f64();
         save_timings(&timings)?;
@@ -322,4 +350,49 @@ pub fn aggregate(args: AggregateArgs) -> Result<()> {
     report::write(&args.dirs, &args.out)?;
     println!("wrote {}/report.md", args.out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Mutex;
+
+    #[test]
+    fn side_by_side_makes_every_item_once_and_stops_starting_items_after_a_failure() {
+        let items: Vec<u32> = (0..9).collect();
+        let made = Mutex::new(Vec::new());
+        let bar = ProgressBar::hidden();
+        make_side_by_side(
+            &items,
+            2,
+            &bar,
+            |i| i.to_string(),
+            |&i| {
+                // Each item runs on a rayon pool of one thread.
+                assert_eq!(rayon::current_num_threads(), 1);
+                made.lock().map_err(|_| anyhow::anyhow!("poisoned"))?.push(i);
+                Ok(())
+            },
+        )
+        .expect("all made");
+        let mut made = made.into_inner().expect("lock");
+        made.sort();
+        assert_eq!(made, items);
+        assert_eq!(bar.position(), 9);
+
+        let started = Mutex::new(Vec::new());
+        let error = make_side_by_side(
+            &items,
+            1,
+            &ProgressBar::hidden(),
+            |i| i.to_string(),
+            |&i| {
+                started.lock().map_err(|_| anyhow::anyhow!("poisoned"))?.push(i);
+                if i == 3 { bail!("item {i} failed") } else { Ok(()) }
+            },
+        )
+        .expect_err("a failure");
+        assert_eq!(error.to_string(), "item 3 failed");
+        assert_eq!(started.into_inner().expect("lock"), vec![0, 1, 2, 3]);
+    }
 }
