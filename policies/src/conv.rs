@@ -417,7 +417,8 @@ mod tests {
     #[test]
     fn results_do_not_depend_on_the_thread_count() {
         let dev = Device::Cpu;
-        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (6, 8, 16, 16), &dev).expect("x")).expect("var");
+        // Large enough for the parallel paths (see `parallel`).
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (6, 8, 32, 32), &dev).expect("x")).expect("var");
         let w = Var::from_tensor(&Tensor::randn(0f32, 0.3, (16, 8, 3, 3), &dev).expect("w")).expect("var");
         let run = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");

@@ -295,6 +295,25 @@ mod tests {
     }
 
     #[test]
+    fn results_do_not_depend_on_the_thread_count() {
+        let dev = Device::Cpu;
+        // Large enough for the parallel paths (see `parallel`).
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (8, 16, 32, 32), &dev).expect("x")).expect("var");
+        let norm = GroupNorm::new(4, 16, 1e-5, candle_nn::VarBuilder::zeros(DType::F32, &dev)).expect("norm");
+        let norm = GroupNorm { weight: Tensor::randn(1f32, 0.5, 16, &dev).expect("w"), ..norm.with_relu() };
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+            pool.install(|| {
+                let y = norm.forward(x.as_tensor()).expect("y");
+                let grads = y.sqr().and_then(|s| s.sum_all()?.backward()).expect("bwd");
+                [y, grads.get(&x).expect("gx").clone()]
+                    .map(|t| t.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("values"))
+            })
+        };
+        assert_eq!(run(1), run(2));
+    }
+
+    #[test]
     fn refuses_channels_that_do_not_split_into_groups_and_mismatched_inputs() {
         let vb = candle_nn::VarBuilder::zeros(DType::F32, &Device::Cpu);
         assert!(GroupNorm::new(3, 8, 1e-5, vb.clone()).is_err());
