@@ -7,7 +7,7 @@
 //! mask in the pass that puts the gradient back: the elementwise passes around a convolution are
 //! what dominated its time.
 
-use crate::parallel::for_each_chunk;
+use crate::kernels::{contiguous_f32, for_each_chunk};
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
@@ -125,13 +125,6 @@ fn col2im(p: &Patches, cols: &[f32], batch: usize) -> Vec<f32> {
     image
 }
 
-fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
-    let Some((start, end)) = layout.contiguous_offsets() else {
-        candle_core::bail!("the convolution needs contiguous inputs")
-    };
-    Ok(&storage.as_slice::<f32>()?[start..end])
-}
-
 /// [B, C, H, W] to patches [C*kh*kw, B*Ho*Wo]; its backward is [`Col2Im`].
 struct Im2Col(Patches);
 
@@ -141,7 +134,7 @@ impl CustomOp1 for Im2Col {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous_f32(storage, layout)?;
+        let x = contiguous_f32(storage, layout, "the convolution")?;
         let columns = x.len() / self.0.image() * self.0.positions();
         Ok((CpuStorage::F32(im2col(&self.0, x)), Shape::from((self.0.rows(), columns))))
     }
@@ -161,7 +154,7 @@ impl CustomOp1 for Col2Im {
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let (p, batch) = (&self.0, self.1);
-        let image = col2im(p, contiguous_f32(storage, layout)?, batch);
+        let image = col2im(p, contiguous_f32(storage, layout, "the convolution")?, batch);
         Ok((CpuStorage::F32(image), Shape::from((batch, p.channels, p.height, p.width))))
     }
 }
@@ -231,7 +224,7 @@ impl CustomOp2 for GradToColumns {
     }
 
     fn cpu_fwd(&self, gs: &CpuStorage, gl: &Layout, ys: &CpuStorage, yl: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (g, y) = (contiguous_f32(gs, gl)?, contiguous_f32(ys, yl)?);
+        let (g, y) = (contiguous_f32(gs, gl, "the convolution")?, contiguous_f32(ys, yl, "the convolution")?);
         let &[batch, out, ho, wo] = gl.dims() else { candle_core::bail!("a convolution gradient is 4D") };
         let positions = ho * wo;
         let mut columns = vec![0f32; g.len()];

@@ -3,7 +3,7 @@
 //! and as many again backward), and every convolution of the encoder and the U-Net is followed by
 //! one: fused, each direction is two passes.
 
-use crate::parallel::{for_each_chunk, map_chunks};
+use crate::kernels::{contiguous_f32, for_each_chunk, map_chunks};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 
@@ -56,13 +56,6 @@ fn statistics(x: &[f32], eps: f32) -> (f32, f32) {
     (mean as f32, (1.0 / (var + f64::from(eps)).sqrt()) as f32)
 }
 
-fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
-    let Some((start, end)) = layout.contiguous_offsets() else {
-        candle_core::bail!("GroupNorm needs contiguous inputs")
-    };
-    Ok(&storage.as_slice::<f32>()?[start..end])
-}
-
 /// The geometry of a [B, C, S...] tensor split into groups of channels.
 #[derive(Debug, Clone, Copy)]
 struct Groups {
@@ -107,7 +100,11 @@ impl CustomOp3 for GroupNormOp {
         bs: &CpuStorage,
         bl: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (x, weight, bias) = (contiguous_f32(xs, xl)?, contiguous_f32(ws, wl)?, contiguous_f32(bs, bl)?);
+        let (x, weight, bias) = (
+            contiguous_f32(xs, xl, "GroupNorm")?,
+            contiguous_f32(ws, wl, "GroupNorm")?,
+            contiguous_f32(bs, bl, "GroupNorm")?,
+        );
         let geometry = Groups::of(xl.dims(), self.groups);
         let spatial = geometry.spatial;
         let mut y = vec![0f32; x.len()];
@@ -156,7 +153,7 @@ impl CustomOp2 for ReluMask {
     }
 
     fn cpu_fwd(&self, gs: &CpuStorage, gl: &Layout, ys: &CpuStorage, yl: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (g, y) = (contiguous_f32(gs, gl)?, contiguous_f32(ys, yl)?);
+        let (g, y) = (contiguous_f32(gs, gl, "GroupNorm")?, contiguous_f32(ys, yl, "GroupNorm")?);
         let mut masked = g.to_vec();
         // One chunk per sample (a divisor of the length).
         let sample = g.len() / gl.dims().first().copied().unwrap_or(1).max(1);
@@ -190,7 +187,11 @@ impl CustomOp3 for GroupNormGrad {
         gs: &CpuStorage,
         gl: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (x, weight, grad) = (contiguous_f32(xs, xl)?, contiguous_f32(ws, wl)?, contiguous_f32(gs, gl)?);
+        let (x, weight, grad) = (
+            contiguous_f32(xs, xl, "GroupNorm")?,
+            contiguous_f32(ws, wl, "GroupNorm")?,
+            contiguous_f32(gs, gl, "GroupNorm")?,
+        );
         let geometry = Groups::of(xl.dims(), self.groups);
         let (spatial, per_group) = (geometry.spatial, geometry.per_group());
         let mut packed = vec![0f32; x.len() + 2 * geometry.channels];

@@ -82,10 +82,7 @@ impl candle_core::CustomOp1 for Elementwise {
         storage: &candle_core::CpuStorage,
         layout: &candle_core::Layout,
     ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        let Some((start, end)) = layout.contiguous_offsets() else {
-            candle_core::bail!("{} needs a contiguous input", self.name)
-        };
-        let input = &storage.as_slice::<f32>()?[start..end];
+        let input = crate::kernels::contiguous_f32(storage, layout, self.name)?;
         let f = self.value;
         // Large activations (training batches) are split over rayon's threads; small ones stay put.
         let values = if input.len() >= 1 << 15 {

@@ -1,10 +1,11 @@
 //! AdamW whose state (step and moments) can be saved and restored, so that a resumed run continues
 //! bit for bit. Update rule as in PyTorch's `torch.optim.AdamW` (decoupled weight decay).
 
+use crate::kernels::contiguous_f32;
 use crate::params::Params;
 use crate::{PolicyError, Result};
-use candle_core::Tensor;
 use candle_core::backprop::GradStore;
+use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Shape, Tensor};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -26,12 +27,9 @@ impl Default for AdamWConfig {
     }
 }
 
-/// First and second moments of one parameter.
+/// First and second moments of one parameter, packed into one vector: m, then v.
 #[derive(Debug, Clone)]
-struct Moments {
-    m: Tensor,
-    v: Tensor,
-}
+struct Moments(Tensor);
 
 #[derive(Debug)]
 pub struct AdamW {
@@ -69,21 +67,17 @@ impl AdamW {
     pub fn step(&mut self, grads: &GradStore) -> Result<StepStats> {
         let vars = self.params.vars()?;
         let with_grads: Vec<_> = vars.iter().filter_map(|(name, var)| Some((name, var, grads.get(var)?))).collect();
-        let mut sum_sq = 0.0f64;
-        for (_, _, grad) in &with_grads {
-            sum_sq += f64::from(grad.sqr()?.sum_all()?.to_scalar::<f32>()?);
-        }
-        let grad_norm = sum_sq.sqrt();
+        let squares = with_grads
+            .iter()
+            .map(|(_, _, grad)| grad.contiguous()?.apply_op1_no_bwd(&SumOfSquares)?.to_scalar::<f64>())
+            .collect::<candle_core::Result<Vec<f64>>>()?;
+        let grad_norm = squares.iter().sum::<f64>().sqrt();
         if !grad_norm.is_finite() {
             let culprit = with_grads
                 .iter()
-                .find(|(_, _, g)| {
-                    g.sqr()
-                        .and_then(|s| s.sum_all())
-                        .and_then(|s| s.to_scalar::<f32>())
-                        .map_or(true, |v| !v.is_finite())
-                })
-                .map_or_else(|| "a gradient".to_owned(), |(name, _, _)| format!("the gradient of `{name}`"));
+                .zip(&squares)
+                .find(|(_, s)| !s.is_finite())
+                .map_or_else(|| "a gradient".to_owned(), |((name, _, _), _)| format!("the gradient of `{name}`"));
             return Err(PolicyError::NonFinite { step: self.step, what: culprit });
         }
         let scale = match self.config.max_grad_norm {
@@ -94,31 +88,42 @@ impl AdamW {
         let c = self.config;
         let t = self.step as i32;
         let (bias1, bias2) = (1.0 - c.beta1.powi(t), 1.0 - c.beta2.powi(t));
+        let update = AdamWUpdate {
+            scale: scale as f32,
+            lr: c.lr as f32,
+            beta1: c.beta1 as f32,
+            beta2: c.beta2 as f32,
+            eps: c.eps as f32,
+            decay: (1.0 - c.lr * c.weight_decay) as f32,
+            inv_bias1: (1.0 / bias1) as f32,
+            inv_bias2: (1.0 / bias2) as f32,
+        };
         for (name, var, grad) in with_grads {
-            // Detached, so that the moments do not chain every step's graph onto the next.
-            let grad = (grad.detach() * scale)?;
+            let n = var.elem_count();
             let moments = match self.moments.get(name) {
-                Some(m) => m.clone(),
-                None => Moments { m: grad.zeros_like()?, v: grad.zeros_like()? },
+                Some(Moments(m)) => m.clone(),
+                None => Tensor::zeros(2 * n, candle_core::DType::F32, var.device())?,
             };
-            let m = ((&moments.m * c.beta1)? + (&grad * (1.0 - c.beta1))?)?;
-            let v = ((&moments.v * c.beta2)? + (grad.sqr()? * (1.0 - c.beta2))?)?;
-            let m_hat = (&m / bias1)?;
-            let v_hat = (&v / bias2)?;
-            let decayed = (var.as_tensor().detach() * (1.0 - c.lr * c.weight_decay))?;
-            let update = (m_hat / (v_hat.sqrt()? + c.eps)?)?;
-            var.set(&(decayed - (update * c.lr)?)?.detach())?;
-            self.moments.insert(name.clone(), Moments { m: m.detach(), v: v.detach() });
+            // Not tracked: the moments do not chain every step's graph onto the next.
+            let packed = var.as_tensor().contiguous()?.apply_op3_no_bwd(&grad.contiguous()?, &moments, &update)?;
+            var.set(&packed.narrow(0, 0, n)?.reshape(var.shape())?)?;
+            self.moments.insert(name.clone(), Moments(packed.narrow(0, n, 2 * n)?));
         }
         Ok(StepStats { grad_norm })
     }
 
     /// The moments as named tensors (`m.<param>`, `v.<param>`), for checkpoints.
-    pub fn state_tensors(&self) -> BTreeMap<String, Tensor> {
-        self.moments
-            .iter()
-            .flat_map(|(name, m)| [(format!("m.{name}"), m.m.clone()), (format!("v.{name}"), m.v.clone())])
-            .collect()
+    pub fn state_tensors(&self) -> Result<BTreeMap<String, Tensor>> {
+        let shapes: BTreeMap<String, Shape> =
+            self.params.vars()?.into_iter().map(|(name, var)| (name, var.shape().clone())).collect();
+        let mut tensors = BTreeMap::new();
+        for (name, Moments(packed)) in &self.moments {
+            let shape = shapes.get(name).ok_or_else(|| PolicyError::Config(format!("no parameter `{name}`")))?;
+            let n = shape.elem_count();
+            tensors.insert(format!("m.{name}"), packed.narrow(0, 0, n)?.reshape(shape)?);
+            tensors.insert(format!("v.{name}"), packed.narrow(0, n, n)?.reshape(shape)?);
+        }
+        Ok(tensors)
     }
 
     /// Restores the step count and moments saved by [`AdamW::state_tensors`].
@@ -139,11 +144,76 @@ impl AdamW {
                     return Err(PolicyError::Config(format!("optimizer state for `{name}` does not fit the model")));
                 }
             }
-            moments.insert(name.to_owned(), Moments { m: m.clone(), v: v.clone() });
+            moments.insert(name.to_owned(), Moments(Tensor::cat(&[m.flatten_all()?, v.flatten_all()?], 0)?));
         }
         self.step = step;
         self.moments = moments;
         Ok(())
+    }
+}
+
+/// The sum of squares of an f32 tensor, accumulated in f64: [] f64.
+struct SumOfSquares;
+
+impl CustomOp1 for SumOfSquares {
+    fn name(&self) -> &'static str {
+        "sum-of-squares"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let sum = contiguous_f32(storage, layout, "AdamW")?.iter().map(|&g| f64::from(g) * f64::from(g)).sum::<f64>();
+        Ok((CpuStorage::F64(vec![sum]), Shape::from(())))
+    }
+}
+
+/// One AdamW step of one parameter in one pass instead of fifteen tensor ops: (parameter,
+/// gradient, moments [m; v]) to [parameter; m; v]. With g the clipped gradient:
+/// m = b1 m + (1 - b1) g, v = b2 v + (1 - b2) g^2, and
+/// p = p (1 - lr wd) - lr (m / bias1) / (sqrt(v / bias2) + eps).
+struct AdamWUpdate {
+    scale: f32,
+    lr: f32,
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+    /// 1 - lr * weight_decay.
+    decay: f32,
+    inv_bias1: f32,
+    inv_bias2: f32,
+}
+
+impl CustomOp3 for AdamWUpdate {
+    fn name(&self) -> &'static str {
+        "adamw"
+    }
+
+    fn cpu_fwd(
+        &self,
+        ps: &CpuStorage,
+        pl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+        ms: &CpuStorage,
+        ml: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (param, grad, moments) =
+            (contiguous_f32(ps, pl, "AdamW")?, contiguous_f32(gs, gl, "AdamW")?, contiguous_f32(ms, ml, "AdamW")?);
+        let n = param.len();
+        if grad.len() != n || moments.len() != 2 * n {
+            candle_core::bail!("AdamW: {n} weights, {} gradients, {} moments", grad.len(), moments.len());
+        }
+        let (m, v) = moments.split_at(n);
+        let mut packed = vec![0f32; 3 * n];
+        let (new_param, new_moments) = packed.split_at_mut(n);
+        let (new_m, new_v) = new_moments.split_at_mut(n);
+        for i in 0..n {
+            let g = grad[i] * self.scale;
+            new_m[i] = m[i] * self.beta1 + g * (1.0 - self.beta1);
+            new_v[i] = v[i] * self.beta2 + g * g * (1.0 - self.beta2);
+            let step = new_m[i] * self.inv_bias1 / ((new_v[i] * self.inv_bias2).sqrt() + self.eps);
+            new_param[i] = param[i] * self.decay - step * self.lr;
+        }
+        Ok((CpuStorage::F32(packed), Shape::from(3 * n)))
     }
 }
 

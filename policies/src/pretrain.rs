@@ -134,7 +134,7 @@ pub fn pretrain(
     let save = |optimizer: &AdamW, rng: &Rng, log: &LossLog| -> Result<()> {
         let state = TrainingState { step: optimizer.step_count(), rng: rng.state() };
         let model = learner.params().tensors()?;
-        let optim = optimizer.state_tensors();
+        let optim = optimizer.state_tensors()?;
         let mut groups = vec![("model", &model), ("optim", &optim)];
         let teacher = match &learner {
             Learner::Jif(jif) => Some(jif.teacher_params.tensors()?),

@@ -398,7 +398,7 @@ pub fn train_policy(
     let mut log = LossLog::open(out, "step,loss,lr,grad_norm", resumed_at);
     let save = |optimizer: &AdamW, rng: &Rng, log: &LossLog| -> Result<()> {
         let state = TrainingState { step: optimizer.step_count(), rng: rng.state() };
-        let (model, ema, optim) = (policy.params.tensors()?, policy.ema_params.tensors()?, optimizer.state_tensors());
+        let (model, ema, optim) = (policy.params.tensors()?, policy.ema_params.tensors()?, optimizer.state_tensors()?);
         checkpoint::save(&ckpt_path, config, &state, &[("model", &model), ("ema", &ema), ("optim", &optim)])?;
         log.save()
     };

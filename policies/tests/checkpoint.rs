@@ -56,7 +56,7 @@ impl Run {
         let state = TrainingState { step: self.opt.step_count(), rng: self.rng.state() };
         let model = self.policy.params.tensors().expect("model");
         let ema = self.policy.ema_params.tensors().expect("ema");
-        let optim = self.opt.state_tensors();
+        let optim = self.opt.state_tensors().expect("optimizer state");
         checkpoint::save(path, &config(), &state, &[("model", &model), ("ema", &ema), ("optim", &optim)])
             .expect("save");
     }

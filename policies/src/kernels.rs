@@ -1,7 +1,15 @@
-//! Work split over rayon's threads only where it pays: waking the pool costs tens of microseconds,
-//! more than a whole small op at inference (batch 1), so small tensors stay on the calling thread.
+//! What the CPU custom ops share: their inputs as slices, and work split over rayon's threads only
+//! where it pays (waking the pool costs tens of microseconds, more than a whole small op at
+//! inference, batch 1, so small tensors stay on the calling thread).
 
+use candle_core::{CpuStorage, Layout, Result};
 use rayon::prelude::*;
+
+/// The f32 values of a contiguous tensor; `op` names the op in the error for any other.
+pub(crate) fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
+    let Some((start, end)) = layout.contiguous_offsets() else { candle_core::bail!("{op} needs contiguous inputs") };
+    Ok(&storage.as_slice::<f32>()?[start..end])
+}
 
 /// Elements below which an op runs on the calling thread.
 const PARALLEL_MIN: usize = 1 << 15;
