@@ -161,7 +161,15 @@ impl CustomOp1 for SumOfSquares {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let sum = contiguous_f32(storage, layout, "AdamW")?.iter().map(|&g| f64::from(g) * f64::from(g)).sum::<f64>();
+        let values = contiguous_f32(storage, layout, "AdamW")?;
+        // Eight running sums, so that the loop vectorises; added up in a fixed order.
+        let mut lanes = [0f64; 8];
+        let chunks = values.chunks_exact(8);
+        let tail: f64 = chunks.remainder().iter().map(|&g| f64::from(g) * f64::from(g)).sum();
+        for chunk in chunks {
+            lanes.iter_mut().zip(chunk).for_each(|(s, &g)| *s += f64::from(g) * f64::from(g));
+        }
+        let sum = lanes.iter().sum::<f64>() + tail;
         Ok((CpuStorage::F64(vec![sum]), Shape::from(())))
     }
 }
@@ -206,12 +214,15 @@ impl CustomOp3 for AdamWUpdate {
         let mut packed = vec![0f32; 3 * n];
         let (new_param, new_moments) = packed.split_at_mut(n);
         let (new_m, new_v) = new_moments.split_at_mut(n);
-        for i in 0..n {
-            let g = grad[i] * self.scale;
-            new_m[i] = m[i] * self.beta1 + g * (1.0 - self.beta1);
-            new_v[i] = v[i] * self.beta2 + g * g * (1.0 - self.beta2);
-            let step = new_m[i] * self.inv_bias1 / ((new_v[i] * self.inv_bias2).sqrt() + self.eps);
-            new_param[i] = param[i] * self.decay - step * self.lr;
+        // Zipped iterators, so that the loop has no bounds checks and vectorises.
+        let new = new_param.iter_mut().zip(new_m.iter_mut().zip(new_v));
+        let old = param.iter().zip(grad).zip(m.iter().zip(v));
+        for ((new_p, (new_m, new_v)), ((&p, &g), (&m, &v))) in new.zip(old) {
+            let g = g * self.scale;
+            *new_m = m * self.beta1 + g * (1.0 - self.beta1);
+            *new_v = v * self.beta2 + g * g * (1.0 - self.beta2);
+            let step = *new_m * self.inv_bias1 / ((*new_v * self.inv_bias2).sqrt() + self.eps);
+            *new_p = p * self.decay - step * self.lr;
         }
         Ok((CpuStorage::F32(packed), Shape::from(3 * n)))
     }
