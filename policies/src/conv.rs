@@ -7,7 +7,7 @@
 //! mask in the pass that puts the gradient back: the elementwise passes around a convolution are
 //! what dominated its time.
 
-use crate::kernels::{contiguous_f32, for_each_chunk};
+use crate::kernels::{contiguous_f32, contiguous_inputs, for_each_chunk};
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
@@ -224,7 +224,7 @@ impl CustomOp2 for GradToColumns {
     }
 
     fn cpu_fwd(&self, gs: &CpuStorage, gl: &Layout, ys: &CpuStorage, yl: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (g, y) = (contiguous_f32(gs, gl, "the convolution")?, contiguous_f32(ys, yl, "the convolution")?);
+        let [g, y] = contiguous_inputs([(gs, gl), (ys, yl)], "the convolution")?;
         let &[batch, out, ho, wo] = gl.dims() else { candle_core::bail!("a convolution gradient is 4D") };
         let positions = ho * wo;
         let mut columns = vec![0f32; g.len()];

@@ -3,7 +3,7 @@
 //! and as many again backward), and every convolution of the encoder and the U-Net is followed by
 //! one: fused, each direction is two passes.
 
-use crate::kernels::{contiguous_f32, for_each_chunk, map_chunks};
+use crate::kernels::{contiguous_inputs, for_each_chunk, map_chunks};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 
@@ -100,11 +100,7 @@ impl CustomOp3 for GroupNormOp {
         bs: &CpuStorage,
         bl: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (x, weight, bias) = (
-            contiguous_f32(xs, xl, "GroupNorm")?,
-            contiguous_f32(ws, wl, "GroupNorm")?,
-            contiguous_f32(bs, bl, "GroupNorm")?,
-        );
+        let [x, weight, bias] = contiguous_inputs([(xs, xl), (ws, wl), (bs, bl)], "GroupNorm")?;
         let geometry = Groups::of(xl.dims(), self.groups);
         let spatial = geometry.spatial;
         let mut y = vec![0f32; x.len()];
@@ -134,7 +130,8 @@ impl CustomOp3 for GroupNormOp {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let grad = grad.contiguous()?;
         let grad = if self.relu { grad.apply_op2_no_bwd(y, &ReluMask)? } else { grad };
-        let packed = x.apply_op3_no_bwd(weight, &grad, &GroupNormGrad { groups: self.groups, eps: self.eps })?;
+        let backward = GroupNormGrad { groups: self.groups, eps: self.eps, weight: weight.to_vec1()? };
+        let packed = x.apply_op2_no_bwd(&grad, &backward)?;
         let (n, channels) = (x.elem_count(), weight.dim(0)?);
         Ok((
             Some(packed.narrow(0, 0, n)?.reshape(x.shape())?),
@@ -153,7 +150,7 @@ impl CustomOp2 for ReluMask {
     }
 
     fn cpu_fwd(&self, gs: &CpuStorage, gl: &Layout, ys: &CpuStorage, yl: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (g, y) = (contiguous_f32(gs, gl, "GroupNorm")?, contiguous_f32(ys, yl, "GroupNorm")?);
+        let [g, y] = contiguous_inputs([(gs, gl), (ys, yl)], "GroupNorm")?;
         let mut masked = g.to_vec();
         // One chunk per sample (a divisor of the length).
         let sample = g.len() / gl.dims().first().copied().unwrap_or(1).max(1);
@@ -165,33 +162,24 @@ impl CustomOp2 for ReluMask {
     }
 }
 
-/// GroupNorm's gradients from (x, weight, output gradient), packed into one vector: the input's,
-/// then the weight's, then the bias's. With x_hat the normalised input and g = grad * weight,
+/// GroupNorm's gradients from (x, output gradient), packed into one vector: the input's, then the
+/// weight's, then the bias's. With x_hat the normalised input and g = grad * weight,
 /// dx = rstd * (g - mean(g) - x_hat * mean(g * x_hat)) over each group.
 struct GroupNormGrad {
     groups: usize,
     eps: f32,
+    /// The per-channel scale (a few values, copied).
+    weight: Vec<f32>,
 }
 
-impl CustomOp3 for GroupNormGrad {
+impl CustomOp2 for GroupNormGrad {
     fn name(&self) -> &'static str {
         "group-norm-grad"
     }
 
-    fn cpu_fwd(
-        &self,
-        xs: &CpuStorage,
-        xl: &Layout,
-        ws: &CpuStorage,
-        wl: &Layout,
-        gs: &CpuStorage,
-        gl: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let (x, weight, grad) = (
-            contiguous_f32(xs, xl, "GroupNorm")?,
-            contiguous_f32(ws, wl, "GroupNorm")?,
-            contiguous_f32(gs, gl, "GroupNorm")?,
-        );
+    fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, gs: &CpuStorage, gl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let [x, grad] = contiguous_inputs([(xs, xl), (gs, gl)], "GroupNorm")?;
+        let weight = &self.weight;
         let geometry = Groups::of(xl.dims(), self.groups);
         let (spatial, per_group) = (geometry.spatial, geometry.per_group());
         let mut packed = vec![0f32; x.len() + 2 * geometry.channels];

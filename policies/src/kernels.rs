@@ -11,6 +11,18 @@ pub(crate) fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &
     Ok(&storage.as_slice::<f32>()?[start..end])
 }
 
+/// [`contiguous_f32`] of each input of an op.
+pub(crate) fn contiguous_inputs<'a, const N: usize>(
+    inputs: [(&'a CpuStorage, &Layout); N],
+    op: &str,
+) -> Result<[&'a [f32]; N]> {
+    let mut slices = [&[][..]; N];
+    for (slice, (storage, layout)) in slices.iter_mut().zip(inputs) {
+        *slice = contiguous_f32(storage, layout, op)?;
+    }
+    Ok(slices)
+}
+
 /// Elements below which an op runs on the calling thread.
 const PARALLEL_MIN: usize = 1 << 15;
 

@@ -1,7 +1,7 @@
 //! AdamW whose state (step and moments) can be saved and restored, so that a resumed run continues
 //! bit for bit. Update rule as in PyTorch's `torch.optim.AdamW` (decoupled weight decay).
 
-use crate::kernels::contiguous_f32;
+use crate::kernels::{contiguous_f32, contiguous_inputs};
 use crate::params::Params;
 use crate::{PolicyError, Result};
 use candle_core::backprop::GradStore;
@@ -204,8 +204,7 @@ impl CustomOp3 for AdamWUpdate {
         ms: &CpuStorage,
         ml: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (param, grad, moments) =
-            (contiguous_f32(ps, pl, "AdamW")?, contiguous_f32(gs, gl, "AdamW")?, contiguous_f32(ms, ml, "AdamW")?);
+        let [param, grad, moments] = contiguous_inputs([(ps, pl), (gs, gl), (ms, ml)], "AdamW")?;
         let n = param.len();
         if grad.len() != n || moments.len() != 2 * n {
             candle_core::bail!("AdamW: {n} weights, {} gradients, {} moments", grad.len(), moments.len());
