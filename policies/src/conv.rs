@@ -410,7 +410,7 @@ mod tests {
     #[test]
     fn results_do_not_depend_on_the_thread_count() {
         let dev = Device::Cpu;
-        // Large enough for the parallel paths (see `parallel`).
+        // Large enough for the parallel paths (see `kernels`).
         let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (6, 8, 32, 32), &dev).expect("x")).expect("var");
         let w = Var::from_tensor(&Tensor::randn(0f32, 0.3, (16, 8, 3, 3), &dev).expect("w")).expect("var");
         let run = |threads: usize| {

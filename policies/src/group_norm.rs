@@ -153,8 +153,8 @@ impl CustomOp2 for ReluMask {
         let [g, y] = contiguous_inputs([(gs, gl), (ys, yl)], "GroupNorm")?;
         let mut masked = g.to_vec();
         // One chunk per sample (a divisor of the length).
-        let sample = g.len() / gl.dims().first().copied().unwrap_or(1).max(1);
-        for_each_chunk(&mut masked, sample.max(1), |index, chunk| {
+        let sample = gl.dims().iter().skip(1).product::<usize>().max(1);
+        for_each_chunk(&mut masked, sample, |index, chunk| {
             let y = &y[index * chunk.len()..][..chunk.len()];
             chunk.iter_mut().zip(y).filter(|(_, y)| **y <= 0.0).for_each(|(g, _)| *g = 0.0);
         });
@@ -286,7 +286,7 @@ mod tests {
     #[test]
     fn results_do_not_depend_on_the_thread_count() {
         let dev = Device::Cpu;
-        // Large enough for the parallel paths (see `parallel`).
+        // Large enough for the parallel paths (see `kernels`).
         let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (8, 16, 32, 32), &dev).expect("x")).expect("var");
         let norm = GroupNorm::new(4, 16, 1e-5, candle_nn::VarBuilder::zeros(DType::F32, &dev)).expect("norm");
         let norm = GroupNorm { weight: Tensor::randn(1f32, 0.5, 16, &dev).expect("w"), ..norm.with_relu() };

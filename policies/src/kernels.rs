@@ -40,6 +40,15 @@ pub(crate) fn map_chunks<T: Send, R: Send>(
     }
 }
 
+/// `f` of every value, in parallel for large inputs.
+pub(crate) fn map_values(input: &[f32], f: impl Fn(f32) -> f32 + Sync + Send) -> Vec<f32> {
+    if input.len() >= PARALLEL_MIN {
+        input.par_iter().map(|&x| f(x)).collect()
+    } else {
+        input.iter().map(|&x| f(x)).collect()
+    }
+}
+
 /// [`map_chunks`] for its side effects.
 pub(crate) fn for_each_chunk<T: Send>(data: &mut [T], chunk_len: usize, f: impl Fn(usize, &mut [T]) + Sync + Send) {
     map_chunks(data, chunk_len, f);

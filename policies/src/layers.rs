@@ -83,14 +83,8 @@ impl candle_core::CustomOp1 for Elementwise {
         layout: &candle_core::Layout,
     ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
         let input = crate::kernels::contiguous_f32(storage, layout, self.name)?;
-        let f = self.value;
         // Large activations (training batches) are split over rayon's threads; small ones stay put.
-        let values = if input.len() >= 1 << 15 {
-            use rayon::prelude::*;
-            input.par_iter().map(|&x| f(x)).collect()
-        } else {
-            input.iter().map(|&x| f(x)).collect()
-        };
+        let values = crate::kernels::map_values(input, self.value);
         Ok((candle_core::CpuStorage::F32(values), layout.shape().clone()))
     }
 
