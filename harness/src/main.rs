@@ -6,7 +6,11 @@
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> std::process::ExitCode {
-    match harness::run(std::env::args_os()) {
+    let args: Vec<std::ffi::OsString> = std::env::args_os().collect();
+    if args.get(1).is_some_and(|command| command == "sweep") && std::env::var_os(CANDLE_THREADS).is_none() {
+        one_candle_thread(&args);
+    }
+    match harness::run(args) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
             // Help and version requests come back from clap as errors that print themselves.
@@ -20,4 +24,26 @@ fn main() -> std::process::ExitCode {
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// candle's variable for the size of its own thread pool.
+const CANDLE_THREADS: &str = "CANDLE_NUM_THREADS";
+
+/// Starts this command again with one candle thread, in place of this process (same pid, same
+/// terminal). candle runs large elementwise ops on a global pool of its own, with one spinning
+/// thread per extra core and one caller served at a time. A sweep already runs one artifact per
+/// core, so its workers would queue on that pool while its thread takes their cores: two policies
+/// side by side trained at half the speed of one alone. candle reads the variable once, when the
+/// pool starts, and the environment of a running process cannot be changed safely.
+fn one_candle_thread(args: &[std::ffi::OsString]) {
+    #[cfg(unix)]
+    {
+        use std::os::unix::process::CommandExt;
+        let Ok(program) = std::env::current_exe() else { return };
+        // `exec` returns only when the new image could not start; the sweep then runs here.
+        let error = std::process::Command::new(program).args(&args[1..]).env(CANDLE_THREADS, "1").exec();
+        eprintln!("warning: could not restart with {CANDLE_THREADS}=1 ({error}); candle may share its pool");
+    }
+    #[cfg(not(unix))]
+    let _ = args;
 }
