@@ -5,12 +5,13 @@
 //! one matrix product over the whole batch, and the gathering loops write whole image lines. An
 //! optional ReLU is applied in the same pass that puts the output in [B, O, Ho, Wo] order, and its
 //! mask in the pass that puts the gradient back: the elementwise passes around a convolution are
-//! what dominated its time.
+//! what dominated its time. A convolution is one op of the graph, with the patches inside it.
 
 use crate::kernels::{contiguous_f32, contiguous_inputs, for_each_chunk};
 use candle_core::backend::BackendStorage;
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Module, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
+use std::sync::OnceLock;
 
 /// Patch geometry of a convolution over [B, C, H, W] with a kh x kw kernel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -49,6 +50,11 @@ impl Patches {
 
     fn image(&self) -> usize {
         self.channels * self.height * self.width
+    }
+
+    /// The patch matrix of a batch, [rows, B*Ho*Wo].
+    fn columns_layout(&self, batch: usize) -> Layout {
+        Layout::contiguous((self.rows(), batch * self.positions()))
     }
 
     /// The input row read by output row `oy` at kernel row `ky`, if it is inside the image.
@@ -125,60 +131,30 @@ fn col2im(p: &Patches, cols: &[f32], batch: usize) -> Vec<f32> {
     image
 }
 
-/// [B, C, H, W] to patches [C*kh*kw, B*Ho*Wo]; its backward is [`Col2Im`].
-struct Im2Col(Patches);
-
-impl CustomOp1 for Im2Col {
-    fn name(&self) -> &'static str {
-        "im2col"
-    }
-
-    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous_f32(storage, layout, "the convolution")?;
-        let columns = x.len() / self.0.image() * self.0.positions();
-        Ok((CpuStorage::F32(im2col(&self.0, x)), Shape::from((self.0.rows(), columns))))
-    }
-
-    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(grad_res.contiguous()?.apply_op1_no_bwd(&Col2Im(self.0, arg.dim(0)?))?))
-    }
-}
-
-/// Patches [C*kh*kw, B*Ho*Wo] of a batch of B back to images.
-struct Col2Im(Patches, usize);
-
-impl CustomOp1 for Col2Im {
-    fn name(&self) -> &'static str {
-        "col2im"
-    }
-
-    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (p, batch) = (&self.0, self.1);
-        let image = col2im(p, contiguous_f32(storage, layout, "the convolution")?, batch);
-        Ok((CpuStorage::F32(image), Shape::from((batch, p.channels, p.height, p.width))))
-    }
-}
-
-/// The kernel applied to the patches: `cols` [rows, B*Ho*Wo] and `weight` [O, C, kh, kw] to the
-/// output [B, O, Ho, Wo], optionally through a ReLU. The patches stay alive for the backward, so
-/// they are gathered once.
-struct PatchProduct {
+/// One convolution over a batch: `x` [B, C, H, W] and `weight` [O, C, kh, kw] to the output
+/// [B, O, Ho, Wo], optionally through a ReLU. The forward gathers the patch matrix once and keeps
+/// it for the backward's kernel gradient; the patches never become a tensor of the graph, so
+/// candle's gradient bookkeeping (a zeroed buffer and an addition per node) never touches them.
+struct Convolution {
     patches: Patches,
-    batch: usize,
     relu: bool,
+    /// The forward's patch matrix [C*kh*kw, B*Ho*Wo].
+    columns: OnceLock<CpuStorage>,
 }
 
-impl CustomOp2 for PatchProduct {
+impl CustomOp2 for Convolution {
     fn name(&self) -> &'static str {
         if self.relu { "conv2d-relu" } else { "conv2d" }
     }
 
-    fn cpu_fwd(&self, cs: &CpuStorage, cl: &Layout, ws: &CpuStorage, wl: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (p, batch) = (&self.patches, self.batch);
-        let (out, positions) = (wl.dims()[0], p.positions());
+    fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, ws: &CpuStorage, wl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let p = &self.patches;
+        let x = contiguous_f32(xs, xl, "the convolution")?;
+        let (batch, out, positions) = (x.len() / p.image(), wl.dims()[0], p.positions());
+        let columns = CpuStorage::F32(im2col(p, x));
         // [O, rows] x [rows, B*Ho*Wo]: one product for the whole batch.
         let weight = Layout::contiguous_with_offset((out, p.rows()), wl.start_offset());
-        let product = ws.matmul(cs, (1, out, batch * positions, p.rows()), &weight, cl)?;
+        let product = ws.matmul(&columns, (1, out, batch * positions, p.rows()), &weight, &p.columns_layout(batch))?;
         let product = product.as_slice::<f32>()?;
         // [O, B, Ho*Wo] to [B, O, Ho*Wo], with the activation on the way.
         let mut y = vec![0f32; batch * out * positions];
@@ -191,59 +167,91 @@ impl CustomOp2 for PatchProduct {
                 line.copy_from_slice(src);
             }
         });
+        // An op runs its forward once: a second `set` cannot happen, and would keep equal patches.
+        let _ = self.columns.set(columns);
         Ok((CpuStorage::F32(y), Shape::from((batch, out, p.out.0, p.out.1))))
     }
 
-    fn bwd(
-        &self,
-        cols: &Tensor,
-        weight: &Tensor,
-        y: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let out = weight.dim(0)?;
-        // The output's gradient as [O, B*Ho*Wo], masked where the ReLU was off.
-        let grad = grad.contiguous()?.apply_op2_no_bwd(y, &GradToColumns { relu: self.relu })?;
-        let grad_weight = grad.matmul(&cols.t()?)?.reshape(weight.shape())?;
-        // No patch gradient for inputs nothing trains (the images of a first layer).
-        let grad_cols =
-            if cols.track_op() { Some(weight.reshape((out, self.patches.rows()))?.t()?.matmul(&grad)?) } else { None };
-        Ok((grad_cols, Some(grad_weight)))
+    fn bwd(&self, x: &Tensor, weight: &Tensor, y: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let Some(columns) = self.columns.get() else {
+            candle_core::bail!("a convolution's backward ran before its forward")
+        };
+        // No input gradient for inputs nothing trains (the images of a first layer).
+        let input = x.track_op();
+        let op = ConvolutionGrad { patches: self.patches, relu: self.relu, columns, input };
+        let packed = grad.contiguous()?.apply_op3_no_bwd(y, weight, &op)?;
+        let input_len = if input { x.elem_count() } else { 0 };
+        let grad_x = if input { Some(packed.narrow(0, 0, input_len)?.reshape(x.shape())?) } else { None };
+        let grad_weight = packed.narrow(0, input_len, weight.elem_count())?.reshape(weight.shape())?;
+        Ok((grad_x, Some(grad_weight)))
     }
 }
 
-/// The gradient of a convolution's output, [B, O, Ho, Wo] (with the output itself, for the ReLU's
-/// mask), to [O, B*Ho*Wo]: the order of the patch matrix's columns.
-struct GradToColumns {
+/// A convolution's gradients from its output's gradient (with the output itself, for the ReLU's
+/// mask) and its kernel, packed [grad_x (when `input`); grad_weight].
+struct ConvolutionGrad<'a> {
+    patches: Patches,
     relu: bool,
+    columns: &'a CpuStorage,
+    input: bool,
 }
 
-impl CustomOp2 for GradToColumns {
+impl CustomOp3 for ConvolutionGrad<'_> {
     fn name(&self) -> &'static str {
-        "conv2d-grad-to-columns"
+        "conv2d-grad"
     }
 
-    fn cpu_fwd(&self, gs: &CpuStorage, gl: &Layout, ys: &CpuStorage, yl: &Layout) -> Result<(CpuStorage, Shape)> {
-        let [g, y] = contiguous_inputs([(gs, gl), (ys, yl)], "the convolution")?;
-        let &[batch, out, ho, wo] = gl.dims() else { candle_core::bail!("a convolution gradient is 4D") };
-        let positions = ho * wo;
-        let mut columns = vec![0f32; g.len()];
-        for_each_chunk(&mut columns, positions, |i, line| {
-            let (o, b) = (i / batch, i % batch);
-            let at = (b * out + o) * positions;
-            let (g, y) = (&g[at..][..positions], &y[at..][..positions]);
-            if self.relu {
-                line.iter_mut().zip(g.iter().zip(y)).for_each(|(c, (&g, &y))| *c = if y > 0.0 { g } else { 0.0 });
-            } else {
-                line.copy_from_slice(g);
-            }
-        });
-        Ok((CpuStorage::F32(columns), Shape::from((out, batch * positions))))
+    fn cpu_fwd(
+        &self,
+        gs: &CpuStorage,
+        gl: &Layout,
+        ys: &CpuStorage,
+        yl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let p = &self.patches;
+        let [g, y, _] = contiguous_inputs([(gs, gl), (ys, yl), (ws, wl)], "the convolution")?;
+        let &[batch, out, ..] = gl.dims() else { candle_core::bail!("a convolution gradient is 4D") };
+        let (rows, n) = (p.rows(), batch * p.positions());
+        let grad = CpuStorage::F32(output_grad_to_columns(g, y, self.relu, [batch, out, p.positions()]));
+        let grad_layout = Layout::contiguous((out, n));
+        // [O, N] x [N, rows]: the kernel gradient, against the transposed patches.
+        let transposed = p.columns_layout(batch).transpose(0, 1)?;
+        let grad_weight = grad.matmul(self.columns, (1, out, rows, n), &grad_layout, &transposed)?;
+        let mut packed = if self.input {
+            // [rows, O] x [O, N]: the patches' gradient, summed back into the images.
+            let weight_t = Layout::contiguous_with_offset((out, rows), wl.start_offset()).transpose(0, 1)?;
+            let grad_columns = ws.matmul(&grad, (1, rows, n, out), &weight_t, &grad_layout)?;
+            col2im(p, grad_columns.as_slice::<f32>()?, batch)
+        } else {
+            Vec::new()
+        };
+        packed.extend_from_slice(grad_weight.as_slice::<f32>()?);
+        let len = packed.len();
+        Ok((CpuStorage::F32(packed), Shape::from(len)))
     }
+}
+
+/// The gradient of an output [B, O, Ho*Wo] as [O, B*Ho*Wo], the order of the patch matrix's
+/// columns; zero where the ReLU (if any) was off.
+fn output_grad_to_columns(g: &[f32], y: &[f32], relu: bool, [batch, out, positions]: [usize; 3]) -> Vec<f32> {
+    let mut columns = vec![0f32; g.len()];
+    for_each_chunk(&mut columns, positions, |i, line| {
+        let (o, b) = (i / batch, i % batch);
+        let at = (b * out + o) * positions;
+        let (g, y) = (&g[at..][..positions], &y[at..][..positions]);
+        if relu {
+            line.iter_mut().zip(g.iter().zip(y)).for_each(|(c, (&g, &y))| *c = if y > 0.0 { g } else { 0.0 });
+        } else {
+            line.copy_from_slice(g);
+        }
+    });
+    columns
 }
 
 fn convolve(x: &Tensor, weight: &Tensor, stride: usize, pad: (usize, usize), relu: bool) -> Result<Tensor> {
-    let (batch, channels, height, width) = x.dims4()?;
+    let (_, channels, height, width) = x.dims4()?;
     let (_, wc, kh, kw) = weight.dims4()?;
     if wc != channels {
         candle_core::bail!("convolution of {channels} input channels with a kernel for {wc}");
@@ -252,8 +260,7 @@ fn convolve(x: &Tensor, weight: &Tensor, stride: usize, pad: (usize, usize), rel
         candle_core::bail!("the convolution is implemented for f32 tensors");
     }
     let patches = Patches::new([channels, height, width], (kh, kw), stride, pad)?;
-    let cols = x.contiguous()?.apply_op1(Im2Col(patches))?;
-    cols.apply_op2(&weight.contiguous()?, PatchProduct { patches, batch, relu })
+    x.contiguous()?.apply_op2(&weight.contiguous()?, Convolution { patches, relu, columns: OnceLock::new() })
 }
 
 /// `x` [B, C, H, W] convolved with `weight` [O, C, kh, kw]: [B, O, Ho, Wo]. No dilation, no groups.

@@ -49,6 +49,13 @@ pub(crate) fn map_values(input: &[f32], f: impl Fn(f32) -> f32 + Sync + Send) ->
     }
 }
 
+/// `f` of the values at each position of equally long `inputs`, in parallel for large inputs.
+pub(crate) fn map_zip<const N: usize>(inputs: [&[f32]; N], f: impl Fn([f32; N]) -> f32 + Sync + Send) -> Vec<f32> {
+    let len = inputs.iter().map(|x| x.len()).min().unwrap_or(0);
+    let at = |i: usize| f(inputs.map(|x| x[i]));
+    if len >= PARALLEL_MIN { (0..len).into_par_iter().map(at).collect() } else { (0..len).map(at).collect() }
+}
+
 /// [`map_chunks`] for its side effects.
 pub(crate) fn for_each_chunk<T: Send>(data: &mut [T], chunk_len: usize, f: impl Fn(usize, &mut [T]) + Sync + Send) {
     map_chunks(data, chunk_len, f);

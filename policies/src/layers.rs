@@ -233,7 +233,62 @@ impl Module for ResidualBlock2d {
             Some(conv) => conv.forward(xs)?,
             None => xs.clone(),
         };
-        (h + skip)?.relu()
+        h.apply_op2(&skip, ResidualRelu)
+    }
+}
+
+/// relu(h + skip), the end of a residual block, as one op: candle's add and relu would be two
+/// nodes and seven passes over the block's output in the backward. Values and gradients are
+/// candle's: the gradient passes where h + skip >= 0.
+struct ResidualRelu;
+
+impl candle_core::CustomOp2 for ResidualRelu {
+    fn name(&self) -> &'static str {
+        "residual-relu"
+    }
+
+    fn cpu_fwd(
+        &self,
+        hs: &candle_core::CpuStorage,
+        hl: &candle_core::Layout,
+        ss: &candle_core::CpuStorage,
+        sl: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        if hl.shape() != sl.shape() {
+            candle_core::bail!("residual-relu of {:?} and {:?}", hl.shape(), sl.shape())
+        }
+        let [h, skip] = crate::kernels::contiguous_inputs([(hs, hl), (ss, sl)], "residual-relu")?;
+        let values = crate::kernels::map_zip([h, skip], |[h, s]| (h + s).max(0.0));
+        Ok((candle_core::CpuStorage::F32(values), hl.shape().clone()))
+    }
+
+    fn bwd(&self, h: &Tensor, skip: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let masked = grad.contiguous()?.apply_op3_no_bwd(&h.contiguous()?, &skip.contiguous()?, &ResidualReluGrad)?;
+        Ok((Some(masked.clone()), Some(masked)))
+    }
+}
+
+/// The incoming gradient where h + skip >= 0, zero elsewhere.
+struct ResidualReluGrad;
+
+impl candle_core::CustomOp3 for ResidualReluGrad {
+    fn name(&self) -> &'static str {
+        "residual-relu-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        gs: &candle_core::CpuStorage,
+        gl: &candle_core::Layout,
+        hs: &candle_core::CpuStorage,
+        hl: &candle_core::Layout,
+        ss: &candle_core::CpuStorage,
+        sl: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let [g, h, skip] = crate::kernels::contiguous_inputs([(gs, gl), (hs, hl), (ss, sl)], "residual-relu")?;
+        // `>=` as candle's relu: a NaN sum passes no gradient.
+        let masked = crate::kernels::map_zip([g, h, skip], |[g, h, s]| if h + s >= 0.0 { g } else { 0.0 });
+        Ok((candle_core::CpuStorage::F32(masked), gl.shape().clone()))
     }
 }
 
@@ -244,6 +299,31 @@ pub use crate::group_norm::GroupNorm;
 mod tests {
     use super::*;
     use candle_core::{Device, Var};
+
+    #[test]
+    fn residual_relu_matches_candles_add_and_relu_in_values_and_gradients() {
+        // Sums below, above and exactly at zero (candle's relu passes the gradient at zero), on
+        // one tensor long enough for the parallel path and one short.
+        for len in [6, 1 << 16] {
+            let pattern = [-2.0f32, -0.5, 0.0, 0.5, 1.0, 3.0];
+            let h: Vec<f32> = (0..len).map(|i| pattern[i % 6] * (1.0 + (i / 6) as f32 * 1e-3)).collect();
+            let skip: Vec<f32> = (0..len).map(|i| if i % 6 == 2 { 0.0 } else { 0.25 * (i % 5) as f32 }).collect();
+            let h = Var::new(h, &Device::Cpu).expect("h");
+            let skip = Var::new(skip, &Device::Cpu).expect("skip");
+            let probe = Tensor::arange(0f32, len as f32, &Device::Cpu).expect("probe");
+            let ours = h.as_tensor().apply_op2(skip.as_tensor(), ResidualRelu).expect("ours");
+            let theirs = (h.as_tensor() + skip.as_tensor()).and_then(|t| t.relu()).expect("candle");
+            let values = |t: &Tensor| t.to_vec1::<f32>().expect("values");
+            assert_eq!(values(&ours), values(&theirs), "values, length {len}");
+            let grads = |y: &Tensor| (y * &probe).and_then(|t| t.sum_all()?.backward()).expect("backward");
+            let (g_ours, g_theirs) = (grads(&ours), grads(&theirs));
+            for var in [&h, &skip] {
+                let (a, b) = (g_ours.get(var).expect("ours"), g_theirs.get(var).expect("candle's"));
+                assert_eq!(values(a), values(b), "gradients, length {len}");
+            }
+            assert_eq!(values(g_ours.get(&h).expect("grad"))[2], 2.0, "an exact zero sum passes its gradient");
+        }
+    }
 
     #[test]
     fn fused_mish_matches_its_formula_and_its_gradient_matches_finite_differences() {
