@@ -2,7 +2,7 @@
 //! RNG instead of candle's unseedable one. Models are built from [`Params::var_builder`] exactly as
 //! from a `VarMap`, in candle's usual style.
 
-use crate::kernels::contiguous_f32;
+use crate::kernels::{contiguous_inputs, map_zip};
 use crate::rng::Rng;
 use crate::{PolicyError, Result};
 use candle_core::{DType, Device, Shape, Tensor, Var};
@@ -196,13 +196,13 @@ impl candle_core::CustomOp2 for Blend {
         b: &candle_core::CpuStorage,
         bl: &candle_core::Layout,
     ) -> candle_core::Result<(candle_core::CpuStorage, Shape)> {
-        let (mut a_values, b_values) = (contiguous_f32(a, al, "blend")?.to_vec(), contiguous_f32(b, bl, "blend")?);
+        let [a_values, b_values] = contiguous_inputs([(a, al), (b, bl)], "blend")?;
         if a_values.len() != b_values.len() {
             candle_core::bail!("blend of {} and {} values", a_values.len(), b_values.len());
         }
         let rate = self.0;
-        a_values.iter_mut().zip(b_values).for_each(|(a, &b)| *a = *a * rate + b * (1.0 - rate));
-        Ok((candle_core::CpuStorage::F32(a_values), al.shape().clone()))
+        let values = map_zip([a_values, b_values], |[a, b]| a * rate + b * (1.0 - rate));
+        Ok((candle_core::CpuStorage::F32(values), al.shape().clone()))
     }
 }
 
