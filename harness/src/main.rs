@@ -10,7 +10,10 @@ fn main() -> std::process::ExitCode {
     if args.get(1).is_some_and(|command| command == "sweep") && std::env::var_os(CANDLE_THREADS).is_none() {
         one_candle_thread(&args);
     }
-    match harness::run(args) {
+    // The command runs on one of rayon's threads: candle's gemm and the learning kernels split
+    // large ops over rayon's pool, and from outside the pool every split is a hand-off to a worker
+    // and a wake-up back, where a worker runs its own share (a JIF step on two threads: 7% faster).
+    match rayon::scope(|_| harness::run(args)) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
             // Help and version requests come back from clap as errors that print themselves.

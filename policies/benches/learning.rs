@@ -9,6 +9,8 @@
 //! - `jif_step`: one JIF pre-training step of the small ViTacT on 32 x 32 images, batch 16 (its
 //!   parameter count is printed as a comment line; the JAX twin prints its own).
 //!
+//! The measures run on one of rayon's threads, as the harness runs its commands.
+//!
 //! `cargo bench -p policies --bench learning [NAME...]` runs the measures whose names contain a
 //! NAME (all of them without one), e.g. `cnn` for a profile of the CNN step alone.
 
@@ -134,6 +136,11 @@ fn main() -> policies::Result<()> {
     // cargo passes `--bench`; every other argument selects measures.
     let names: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
     let wanted = |measure: &str| names.is_empty() || names.iter().any(|n| measure.contains(n.as_str()));
+    // On one of rayon's threads, as the harness runs its commands (see its `main`).
+    rayon::scope(|_| run(&wanted))
+}
+
+fn run(wanted: &(impl Fn(&str) -> bool + Sync)) -> policies::Result<()> {
     let dev = Device::Cpu;
     if wanted("cnn_step") {
         cnn_step(&dev)?;

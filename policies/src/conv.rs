@@ -57,44 +57,82 @@ impl Patches {
         Layout::contiguous((self.rows(), batch * self.positions()))
     }
 
-    /// The input row read by output row `oy` at kernel row `ky`, if it is inside the image.
-    fn input_row(&self, oy: usize, ky: usize) -> Option<usize> {
-        (oy * self.stride + ky).checked_sub(self.pad.0).filter(|y| *y < self.height)
+    /// The output rows [lo, hi) whose tap at kernel row `ky` falls inside the image.
+    fn valid_rows(&self, ky: usize) -> (usize, usize) {
+        valid_span(self.height, self.pad.0, self.out.0, self.stride, ky)
     }
 
-    /// The output columns [lo, hi) whose tap at kernel column `kx` falls inside the image; output
-    /// column ox reads input column ox * stride + kx - pad.
+    /// The output columns [lo, hi) whose tap at kernel column `kx` falls inside the image.
     fn valid_columns(&self, kx: usize) -> (usize, usize) {
-        let (s, pad, wo) = (self.stride, self.pad.1, self.out.1);
-        let lo = pad.saturating_sub(kx).div_ceil(s).min(wo);
-        let hi = match (self.width + pad).checked_sub(kx + 1) {
-            Some(last) => (last / s + 1).min(wo),
-            None => 0,
-        };
-        (lo, hi.max(lo))
+        valid_span(self.width, self.pad.1, self.out.1, self.stride, kx)
     }
+
+    /// Where kernel tap (ky, kx) reads and writes: the valid output rows and columns, and the
+    /// flat offset in the input plane of the first valid output position's input.
+    fn tap(&self, ky: usize, kx: usize) -> Option<Tap> {
+        let (rows, columns) = (self.valid_rows(ky), self.valid_columns(kx));
+        if rows.0 == rows.1 || columns.0 == columns.1 {
+            return None;
+        }
+        let y = rows.0 * self.stride + ky - self.pad.0;
+        let x = columns.0 * self.stride + kx - self.pad.1;
+        Some(Tap { rows, columns, first: y * self.width + x })
+    }
+
+    /// Whether output and input rows are equally long at stride 1 ("same" padding): then a tap's
+    /// inputs for consecutive output rows are one contiguous run of the input plane.
+    fn row_aligned(&self) -> bool {
+        self.stride == 1 && self.out.1 == self.width
+    }
+}
+
+/// The valid span of an axis for kernel offset `k`: output index o reads input o * stride + k -
+/// pad, which must fall in [0, len).
+fn valid_span(len: usize, pad: usize, out: usize, stride: usize, k: usize) -> (usize, usize) {
+    let lo = pad.saturating_sub(k).div_ceil(stride).min(out);
+    let hi = match (len + pad).checked_sub(k + 1) {
+        Some(last) => (last / stride + 1).min(out),
+        None => 0,
+    };
+    (lo, hi.max(lo))
+}
+
+/// One kernel tap's valid output rows and columns, and the input offset of the first of them.
+#[derive(Debug, Clone, Copy)]
+struct Tap {
+    rows: (usize, usize),
+    columns: (usize, usize),
+    first: usize,
 }
 
 /// [B, C, H, W] to patches [C*kh*kw, B*Ho*Wo], zero where a tap falls in the padding.
 fn im2col(p: &Patches, x: &[f32]) -> Vec<f32> {
     let batch = x.len() / p.image();
-    let (positions, wo) = (p.positions(), p.out.1);
+    let (positions, wo, plane_len, stride) = (p.positions(), p.out.1, p.height * p.width, p.stride);
     let mut cols = vec![0f32; p.rows() * batch * positions];
     // Rows are independent: large batches fill them on rayon's threads (as candle's gemm).
     for_each_chunk(&mut cols, batch * positions, |row, line| {
         let (c, ky, kx) = (row / (p.kh * p.kw), row / p.kw % p.kh, row % p.kw);
-        let (lo, hi) = p.valid_columns(kx);
-        if lo == hi {
-            return;
-        }
+        let Some(Tap { rows: (top, bottom), columns: (lo, hi), first }) = p.tap(ky, kx) else { return };
         for (b, block) in line.chunks_exact_mut(positions).enumerate() {
-            let plane = &x[(b * p.channels + c) * p.height * p.width..][..p.height * p.width];
-            for (oy, out) in block.chunks_exact_mut(wo).enumerate() {
-                let Some(y) = p.input_row(oy, ky) else { continue };
-                let src = &plane[y * p.width..][..p.width];
-                let first = lo * p.stride + kx - p.pad.1;
-                for (v, &s) in out[lo..hi].iter_mut().zip(src[first..].iter().step_by(p.stride)) {
-                    *v = s;
+            let plane = &x[(b * p.channels + c) * plane_len..][..plane_len];
+            if p.row_aligned() {
+                // One shifted copy for all rows, then the columns it wrapped into are cleared.
+                let (start, end) = (top * wo + lo, (bottom - 1) * wo + hi);
+                block[start..end].copy_from_slice(&plane[first..][..end - start]);
+                for line in block[top * wo..bottom * wo].chunks_exact_mut(wo) {
+                    line[..lo].fill(0.0);
+                    line[hi..].fill(0.0);
+                }
+                continue;
+            }
+            for (i, oy) in (top..bottom).enumerate() {
+                let src = &plane[first + i * stride * p.width..];
+                let out = &mut block[oy * wo + lo..oy * wo + hi];
+                if stride == 1 {
+                    out.copy_from_slice(&src[..hi - lo]);
+                } else {
+                    out.iter_mut().zip(src.iter().step_by(stride)).for_each(|(v, &s)| *v = s);
                 }
             }
         }
@@ -103,30 +141,47 @@ fn im2col(p: &Patches, x: &[f32]) -> Vec<f32> {
 }
 
 /// The adjoint of [`im2col`]: patches [C*kh*kw, B*Ho*Wo] back to [B, C, H, W], overlapping taps
-/// summed (in a fixed order, so the result does not depend on the thread count).
+/// summed in tap order (fixed, so the result does not depend on the thread count). Each channel's
+/// taps are summed into a [B, H, W] block first, reading the patch rows front to back, then the
+/// blocks are put in [B, C, H, W] order: summing plane by plane would read the rows at a stride.
 fn col2im(p: &Patches, cols: &[f32], batch: usize) -> Vec<f32> {
-    let (positions, wo) = (p.positions(), p.out.1);
-    let mut image = vec![0f32; batch * p.image()];
-    for_each_chunk(&mut image, p.height * p.width, |plane_index, plane| {
-        let (b, c) = (plane_index / p.channels, plane_index % p.channels);
-        for ky in 0..p.kh {
-            for kx in 0..p.kw {
-                let row = (c * p.kh + ky) * p.kw + kx;
-                let (lo, hi) = p.valid_columns(kx);
-                if lo == hi {
+    let (positions, wo, stride, plane_len) = (p.positions(), p.out.1, p.stride, p.height * p.width);
+    let taps = p.kh * p.kw;
+    let mut by_channel = vec![0f32; batch * p.image()];
+    for_each_chunk(&mut by_channel, batch * plane_len, |c, planes| {
+        for tap in 0..taps {
+            let Some(Tap { rows: (top, bottom), columns: (lo, hi), first }) = p.tap(tap / p.kw, tap % p.kw) else {
+                continue;
+            };
+            let row = &cols[(c * taps + tap) * batch * positions..][..batch * positions];
+            // Row-aligned: one shifted run per plane, as in `im2col`, adding only the columns
+            // inside the image. Adding 0.0 instead leaves a sum unchanged (no sum starting at
+            // +0.0 is ever -0.0), so the result is the line-by-line one, bit for bit.
+            let (start, end) = (top * wo + lo, (bottom - 1) * wo + hi);
+            let inside: Vec<bool> =
+                if p.row_aligned() { (start..end).map(|o| (lo..hi).contains(&(o % wo))).collect() } else { Vec::new() };
+            for (plane, block) in planes.chunks_exact_mut(plane_len).zip(row.chunks_exact(positions)) {
+                if p.row_aligned() {
+                    let run = plane[first..][..end - start].iter_mut().zip(&block[start..end]);
+                    run.zip(&inside).for_each(|((d, &v), &inside)| *d += if inside { v } else { 0.0 });
                     continue;
                 }
-                let block = &cols[(row * batch + b) * positions..][..positions];
-                for (oy, line) in block.chunks_exact(wo).enumerate() {
-                    let Some(y) = p.input_row(oy, ky) else { continue };
-                    let dst = &mut plane[y * p.width..][..p.width];
-                    let first = lo * p.stride + kx - p.pad.1;
-                    for (d, &v) in dst[first..].iter_mut().step_by(p.stride).zip(&line[lo..hi]) {
-                        *d += v;
+                for (i, oy) in (top..bottom).enumerate() {
+                    let dst = &mut plane[first + i * stride * p.width..];
+                    let line = &block[oy * wo + lo..oy * wo + hi];
+                    if stride == 1 {
+                        dst[..hi - lo].iter_mut().zip(line).for_each(|(d, &v)| *d += v);
+                    } else {
+                        dst.iter_mut().step_by(stride).zip(line).for_each(|(d, &v)| *d += v);
                     }
                 }
             }
         }
+    });
+    let mut image = vec![0f32; batch * p.image()];
+    for_each_chunk(&mut image, plane_len, |index, plane| {
+        let (b, c) = (index / p.channels, index % p.channels);
+        plane.copy_from_slice(&by_channel[(c * batch + b) * plane_len..][..plane_len]);
     });
     image
 }
@@ -216,9 +271,10 @@ impl CustomOp3 for ConvolutionGrad<'_> {
         let (rows, n) = (p.rows(), batch * p.positions());
         let grad = CpuStorage::F32(output_grad_to_columns(g, y, self.relu, [batch, out, p.positions()]));
         let grad_layout = Layout::contiguous((out, n));
-        // [O, N] x [N, rows]: the kernel gradient, against the transposed patches.
-        let transposed = p.columns_layout(batch).transpose(0, 1)?;
-        let grad_weight = grad.matmul(self.columns, (1, out, rows, n), &grad_layout, &transposed)?;
+        // [rows, N] x [N, O]: the kernel gradient, transposed. gemm runs this orientation (many
+        // rows, few columns) about twice as fast as [O, N] x [N, rows], with the same sums.
+        let grad_t = grad_layout.transpose(0, 1)?;
+        let grad_weight_t = self.columns.matmul(&grad, (1, rows, out, n), &p.columns_layout(batch), &grad_t)?;
         let mut packed = if self.input {
             // [rows, O] x [O, N]: the patches' gradient, summed back into the images.
             let weight_t = Layout::contiguous_with_offset((out, rows), wl.start_offset()).transpose(0, 1)?;
@@ -227,7 +283,8 @@ impl CustomOp3 for ConvolutionGrad<'_> {
         } else {
             Vec::new()
         };
-        packed.extend_from_slice(grad_weight.as_slice::<f32>()?);
+        let grad_weight_t = grad_weight_t.as_slice::<f32>()?;
+        packed.extend((0..out * rows).map(|i| grad_weight_t[i % rows * out + i / rows]));
         let len = packed.len();
         Ok((CpuStorage::F32(packed), Shape::from(len)))
     }
@@ -401,6 +458,83 @@ mod tests {
                     assert!(max_diff(a, b) < 1e-3, "gradient, {case}");
                 }
             }
+        }
+    }
+
+    /// im2col and col2im written as direct loops over every output position and tap.
+    fn direct_patches(p: &Patches, x: &[f32], batch: usize) -> Vec<f32> {
+        let (n, wo) = (batch * p.positions(), p.out.1);
+        let mut cols = vec![0f32; p.rows() * n];
+        for (b, c, ky, kx, oy, ox) in taps(p, batch) {
+            let (y, x_in) =
+                ((oy * p.stride + ky) as isize - p.pad.0 as isize, (ox * p.stride + kx) as isize - p.pad.1 as isize);
+            if (0..p.height as isize).contains(&y) && (0..p.width as isize).contains(&x_in) {
+                let row = (c * p.kh + ky) * p.kw + kx;
+                cols[row * n + b * p.positions() + oy * wo + ox] =
+                    x[((b * p.channels + c) * p.height + y as usize) * p.width + x_in as usize];
+            }
+        }
+        cols
+    }
+
+    fn direct_image(p: &Patches, cols: &[f32], batch: usize) -> Vec<f32> {
+        let (n, wo) = (batch * p.positions(), p.out.1);
+        let mut image = vec![0f32; batch * p.image()];
+        for (b, c, ky, kx, oy, ox) in taps(p, batch) {
+            let (y, x_in) =
+                ((oy * p.stride + ky) as isize - p.pad.0 as isize, (ox * p.stride + kx) as isize - p.pad.1 as isize);
+            if (0..p.height as isize).contains(&y) && (0..p.width as isize).contains(&x_in) {
+                let row = (c * p.kh + ky) * p.kw + kx;
+                image[((b * p.channels + c) * p.height + y as usize) * p.width + x_in as usize] +=
+                    cols[row * n + b * p.positions() + oy * wo + ox];
+            }
+        }
+        image
+    }
+
+    /// Every (b, c, ky, kx, oy, ox), taps before positions, so each pixel sums in tap order.
+    fn taps(p: &Patches, batch: usize) -> Vec<(usize, usize, usize, usize, usize, usize)> {
+        let mut all = Vec::new();
+        for b in 0..batch {
+            for c in 0..p.channels {
+                for ky in 0..p.kh {
+                    for kx in 0..p.kw {
+                        for oy in 0..p.out.0 {
+                            all.extend((0..p.out.1).map(|ox| (b, c, ky, kx, oy, ox)));
+                        }
+                    }
+                }
+            }
+        }
+        all
+    }
+
+    #[test]
+    fn patches_and_their_adjoint_equal_direct_loops_bit_for_bit() {
+        let dev = Device::Cpu;
+        // (channels, height, width, kernel, stride, pad): "same" padding (the row-aligned runs),
+        // stride 2, no padding, a 1x1 kernel, a kernel wider than the padding allows, one row.
+        let cases = [
+            (3, 6, 5, 3, 1, 1),
+            (2, 7, 7, 5, 1, 2),
+            (3, 8, 6, 3, 2, 1),
+            (2, 5, 6, 3, 1, 0),
+            (4, 4, 4, 1, 2, 0),
+            (2, 3, 4, 3, 1, 2),
+            (3, 1, 9, 1, 1, 0),
+        ];
+        for (channels, height, width, k, stride, pad) in cases {
+            let p = Patches::new([channels, height, width], (k, k.min(width)), stride, (pad.min(height), pad))
+                .expect("patches");
+            let batch = 3;
+            let x = Tensor::randn(0f32, 1.0, batch * p.image(), &dev).and_then(|t| t.to_vec1::<f32>()).expect("x");
+            let case = format!("{p:?}");
+            assert_eq!(im2col(&p, &x), direct_patches(&p, &x, batch), "im2col, {case}");
+            let cols = Tensor::randn(0f32, 1.0, p.rows() * batch * p.positions(), &dev)
+                .and_then(|t| t.to_vec1::<f32>())
+                .expect("cols");
+            let (ours, direct) = (col2im(&p, &cols, batch), direct_image(&p, &cols, batch));
+            assert!(ours.iter().zip(&direct).all(|(a, b)| a.to_bits() == b.to_bits()), "col2im, {case}");
         }
     }
 

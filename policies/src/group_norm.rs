@@ -3,9 +3,10 @@
 //! and as many again backward), and every convolution of the encoder and the U-Net is followed by
 //! one: fused, each direction is two passes.
 
-use crate::kernels::{contiguous_inputs, for_each_chunk, map_chunks};
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor};
+use crate::kernels::{contiguous_inputs, map_chunks};
+use candle_core::{CpuStorage, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
+use std::sync::OnceLock;
 
 /// GroupNorm over [B, C, ...] with a per-channel scale and shift, candle_nn's parameter names
 /// (`weight`, `bias`) and initialisation; [`GroupNorm::with_relu`] adds a fused ReLU.
@@ -43,7 +44,7 @@ impl Module for GroupNorm {
         if xs.dtype() != candle_core::DType::F32 {
             candle_core::bail!("GroupNorm is implemented for f32 tensors, got {:?}", xs.dtype());
         }
-        let op = GroupNormOp { groups: self.groups, eps: self.eps, relu: self.relu };
+        let op = GroupNormOp { groups: self.groups, eps: self.eps, relu: self.relu, statistics: OnceLock::new() };
         xs.contiguous()?.apply_op3(&self.weight, &self.bias, op)
     }
 }
@@ -84,6 +85,8 @@ struct GroupNormOp {
     groups: usize,
     eps: f32,
     relu: bool,
+    /// Each group's (mean, 1 / std), from the forward, for the backward.
+    statistics: OnceLock<Vec<(f32, f32)>>,
 }
 
 impl CustomOp3 for GroupNormOp {
@@ -105,7 +108,7 @@ impl CustomOp3 for GroupNormOp {
         let spatial = geometry.spatial;
         let mut y = vec![0f32; x.len()];
         let per_group = geometry.per_group();
-        for_each_chunk(&mut y, per_group, |index, y| {
+        let statistics = map_chunks(&mut y, per_group, |index, y| {
             let x = &x[index * per_group..][..per_group];
             let (mean, rstd) = statistics(x, self.eps);
             let first = geometry.first_channel(index);
@@ -116,7 +119,10 @@ impl CustomOp3 for GroupNormOp {
                     *y = if self.relu { v.max(0.0) } else { v };
                 }
             }
+            (mean, rstd)
         });
+        // An op runs its forward once: a second `set` cannot happen.
+        let _ = self.statistics.set(statistics);
         Ok((CpuStorage::F32(y), xl.shape().clone()))
     }
 
@@ -128,10 +134,12 @@ impl CustomOp3 for GroupNormOp {
         y: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let Some(statistics) = self.statistics.get() else {
+            candle_core::bail!("a GroupNorm's backward ran before its forward")
+        };
         let grad = grad.contiguous()?;
-        let grad = if self.relu { grad.apply_op2_no_bwd(y, &ReluMask)? } else { grad };
-        let backward = GroupNormGrad { groups: self.groups, eps: self.eps, weight: weight.to_vec1()? };
-        let packed = x.apply_op2_no_bwd(&grad, &backward)?;
+        let backward = GroupNormGrad { groups: self.groups, statistics, weight: weight.to_vec1()?, relu: self.relu };
+        let packed = x.apply_op3_no_bwd(&grad, y, &backward)?;
         let (n, channels) = (x.elem_count(), weight.dim(0)?);
         Ok((
             Some(packed.narrow(0, 0, n)?.reshape(x.shape())?),
@@ -141,44 +149,37 @@ impl CustomOp3 for GroupNormOp {
     }
 }
 
-/// The incoming gradient where the ReLU's output was positive, zero elsewhere.
-struct ReluMask;
-
-impl CustomOp2 for ReluMask {
-    fn name(&self) -> &'static str {
-        "relu-mask"
-    }
-
-    fn cpu_fwd(&self, gs: &CpuStorage, gl: &Layout, ys: &CpuStorage, yl: &Layout) -> Result<(CpuStorage, Shape)> {
-        let [g, y] = contiguous_inputs([(gs, gl), (ys, yl)], "GroupNorm")?;
-        let mut masked = g.to_vec();
-        // One chunk per sample (a divisor of the length).
-        let sample = gl.dims().iter().skip(1).product::<usize>().max(1);
-        for_each_chunk(&mut masked, sample, |index, chunk| {
-            let y = &y[index * chunk.len()..][..chunk.len()];
-            chunk.iter_mut().zip(y).filter(|(_, y)| **y <= 0.0).for_each(|(g, _)| *g = 0.0);
-        });
-        Ok((CpuStorage::F32(masked), gl.shape().clone()))
-    }
-}
-
-/// GroupNorm's gradients from (x, output gradient), packed into one vector: the input's, then the
-/// weight's, then the bias's. With x_hat the normalised input and g = grad * weight,
-/// dx = rstd * (g - mean(g) - x_hat * mean(g * x_hat)) over each group.
-struct GroupNormGrad {
+/// GroupNorm's gradients from (x, output gradient, output), packed into one vector: the input's,
+/// then the weight's, then the bias's. With x_hat the normalised input and g = grad * weight,
+/// dx = rstd * (g - mean(g) - x_hat * mean(g * x_hat)) over each group. With the fused ReLU the
+/// incoming gradient counts only where the output is positive.
+struct GroupNormGrad<'a> {
     groups: usize,
-    eps: f32,
+    /// The forward's (mean, 1 / std) of each group.
+    statistics: &'a [(f32, f32)],
     /// The per-channel scale (a few values, copied).
     weight: Vec<f32>,
+    relu: bool,
 }
 
-impl CustomOp2 for GroupNormGrad {
+impl CustomOp3 for GroupNormGrad<'_> {
     fn name(&self) -> &'static str {
         "group-norm-grad"
     }
 
-    fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, gs: &CpuStorage, gl: &Layout) -> Result<(CpuStorage, Shape)> {
-        let [x, grad] = contiguous_inputs([(xs, xl), (gs, gl)], "GroupNorm")?;
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+        ys: &CpuStorage,
+        yl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let [x, grad, y] = contiguous_inputs([(xs, xl), (gs, gl), (ys, yl)], "GroupNorm")?;
+        let relu = self.relu;
+        // The ReLU's mask (its gradient at an output of exactly zero is zero, as candle's).
+        let masked = move |g: f32, y: f32| if relu && y <= 0.0 { 0.0 } else { g };
         let weight = &self.weight;
         let geometry = Groups::of(xl.dims(), self.groups);
         let (spatial, per_group) = (geometry.spatial, geometry.per_group());
@@ -186,18 +187,19 @@ impl CustomOp2 for GroupNormGrad {
         let (dx, params) = packed.split_at_mut(x.len());
         // Each group block gives its input gradient and its channels' (weight, bias) partial sums.
         let partials: Vec<Vec<(f32, f32)>> = map_chunks(dx, per_group, |index, dx| {
-            let (x, grad) = (&x[index * per_group..][..per_group], &grad[index * per_group..][..per_group]);
-            let (mean, rstd) = statistics(x, self.eps);
+            let range = index * per_group..(index + 1) * per_group;
+            let (x, grad, y) = (&x[range.clone()], &grad[range.clone()], &y[range]);
+            let (mean, rstd) = self.statistics[index];
             let first = geometry.first_channel(index);
             let (mut sum_g, mut sum_g_xhat) = (0f64, 0f64);
             let channel_sums = x
                 .chunks_exact(spatial)
-                .zip(grad.chunks_exact(spatial))
+                .zip(grad.chunks_exact(spatial).zip(y.chunks_exact(spatial)))
                 .enumerate()
-                .map(|(c, (x, grad))| {
+                .map(|(c, (x, (grad, y)))| {
                     let (mut d_weight, mut d_bias) = (0f32, 0f32);
-                    for (&x, &g) in x.iter().zip(grad) {
-                        let x_hat = (x - mean) * rstd;
+                    for (&x, (&g, &y)) in x.iter().zip(grad.iter().zip(y)) {
+                        let (x_hat, g) = ((x - mean) * rstd, masked(g, y));
                         d_weight += g * x_hat;
                         d_bias += g;
                     }
@@ -208,12 +210,11 @@ impl CustomOp2 for GroupNormGrad {
                 .collect();
             let n = per_group as f64;
             let (mean_g, mean_g_xhat) = ((sum_g / n) as f32, (sum_g_xhat / n) as f32);
-            for (c, (dx, (x, grad))) in
-                dx.chunks_exact_mut(spatial).zip(x.chunks_exact(spatial).zip(grad.chunks_exact(spatial))).enumerate()
-            {
+            let lines = x.chunks_exact(spatial).zip(grad.chunks_exact(spatial).zip(y.chunks_exact(spatial)));
+            for (c, (dx, (x, (grad, y)))) in dx.chunks_exact_mut(spatial).zip(lines).enumerate() {
                 let w = weight[first + c];
-                for (dx, (&x, &g)) in dx.iter_mut().zip(x.iter().zip(grad)) {
-                    let x_hat = (x - mean) * rstd;
+                for (dx, (&x, (&g, &y))) in dx.iter_mut().zip(x.iter().zip(grad.iter().zip(y))) {
+                    let (x_hat, g) = ((x - mean) * rstd, masked(g, y));
                     *dx = rstd * (g * w - mean_g - x_hat * mean_g_xhat);
                 }
             }
