@@ -7,7 +7,7 @@
 //! mask in the pass that puts the gradient back: the elementwise passes around a convolution are
 //! what dominated its time. A convolution is one op of the graph, with the patches inside it.
 
-use crate::kernels::{contiguous_f32, contiguous_inputs, for_each_chunk};
+use crate::kernels::{contiguous_f32, contiguous_inputs, for_each_chunk, relu_gradient};
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
@@ -105,6 +105,14 @@ struct Tap {
     first: usize,
 }
 
+impl Tap {
+    /// The output positions from the first valid one to the last, in an output `wo` wide: for a
+    /// row-aligned convolution, one contiguous run of the input plane starting at `first`.
+    fn run(&self, wo: usize) -> std::ops::Range<usize> {
+        self.rows.0 * wo + self.columns.0..(self.rows.1 - 1) * wo + self.columns.1
+    }
+}
+
 /// [B, C, H, W] to patches [C*kh*kw, B*Ho*Wo], zero where a tap falls in the padding.
 fn im2col(p: &Patches, x: &[f32]) -> Vec<f32> {
     let batch = x.len() / p.image();
@@ -113,13 +121,14 @@ fn im2col(p: &Patches, x: &[f32]) -> Vec<f32> {
     // Rows are independent: large batches fill them on rayon's threads (as candle's gemm).
     for_each_chunk(&mut cols, batch * positions, |row, line| {
         let (c, ky, kx) = (row / (p.kh * p.kw), row / p.kw % p.kh, row % p.kw);
-        let Some(Tap { rows: (top, bottom), columns: (lo, hi), first }) = p.tap(ky, kx) else { return };
+        let Some(tap) = p.tap(ky, kx) else { return };
+        let Tap { rows: (top, bottom), columns: (lo, hi), first } = tap;
         for (b, block) in line.chunks_exact_mut(positions).enumerate() {
             let plane = &x[(b * p.channels + c) * plane_len..][..plane_len];
             if p.row_aligned() {
                 // One shifted copy for all rows, then the columns it wrapped into are cleared.
-                let (start, end) = (top * wo + lo, (bottom - 1) * wo + hi);
-                block[start..end].copy_from_slice(&plane[first..][..end - start]);
+                let run = tap.run(wo);
+                block[run.clone()].copy_from_slice(&plane[first..][..run.len()]);
                 for line in block[top * wo..bottom * wo].chunks_exact_mut(wo) {
                     line[..lo].fill(0.0);
                     line[hi..].fill(0.0);
@@ -146,24 +155,35 @@ fn im2col(p: &Patches, x: &[f32]) -> Vec<f32> {
 /// blocks are put in [B, C, H, W] order: summing plane by plane would read the rows at a stride.
 fn col2im(p: &Patches, cols: &[f32], batch: usize) -> Vec<f32> {
     let (positions, wo, stride, plane_len) = (p.positions(), p.out.1, p.stride, p.height * p.width);
-    let taps = p.kh * p.kw;
+    // Each tap's geometry, and for row-aligned convolutions which positions of its run are inside
+    // the image: the same for every channel.
+    let taps: Vec<Option<(Tap, Vec<bool>)>> = (0..p.kh * p.kw)
+        .map(|tap| {
+            p.tap(tap / p.kw, tap % p.kw).map(|t| {
+                let (lo, hi) = t.columns;
+                let inside = if p.row_aligned() {
+                    t.run(wo).map(|o| (lo..hi).contains(&(o % wo))).collect()
+                } else {
+                    Vec::new()
+                };
+                (t, inside)
+            })
+        })
+        .collect();
     let mut by_channel = vec![0f32; batch * p.image()];
     for_each_chunk(&mut by_channel, batch * plane_len, |c, planes| {
-        for tap in 0..taps {
-            let Some(Tap { rows: (top, bottom), columns: (lo, hi), first }) = p.tap(tap / p.kw, tap % p.kw) else {
-                continue;
-            };
-            let row = &cols[(c * taps + tap) * batch * positions..][..batch * positions];
-            // Row-aligned: one shifted run per plane, as in `im2col`, adding only the columns
-            // inside the image. Adding 0.0 instead leaves a sum unchanged (no sum starting at
-            // +0.0 is ever -0.0), so the result is the line-by-line one, bit for bit.
-            let (start, end) = (top * wo + lo, (bottom - 1) * wo + hi);
-            let inside: Vec<bool> =
-                if p.row_aligned() { (start..end).map(|o| (lo..hi).contains(&(o % wo))).collect() } else { Vec::new() };
+        for (tap, geometry) in taps.iter().enumerate() {
+            let Some((tap_geometry, inside)) = geometry else { continue };
+            let Tap { rows: (top, bottom), columns: (lo, hi), first } = *tap_geometry;
+            let row = &cols[(c * taps.len() + tap) * batch * positions..][..batch * positions];
             for (plane, block) in planes.chunks_exact_mut(plane_len).zip(row.chunks_exact(positions)) {
                 if p.row_aligned() {
-                    let run = plane[first..][..end - start].iter_mut().zip(&block[start..end]);
-                    run.zip(&inside).for_each(|((d, &v), &inside)| *d += if inside { v } else { 0.0 });
+                    // One shifted run per plane, as in `im2col`, adding only the positions inside
+                    // the image. Adding 0.0 instead leaves a sum unchanged (no sum starting at
+                    // +0.0 is ever -0.0), so the result is the line-by-line one, bit for bit.
+                    let run = tap_geometry.run(wo);
+                    let sums = plane[first..][..run.len()].iter_mut().zip(&block[run]);
+                    sums.zip(inside).for_each(|((d, &v), &inside)| *d += if inside { v } else { 0.0 });
                     continue;
                 }
                 for (i, oy) in (top..bottom).enumerate() {
@@ -299,7 +319,7 @@ fn output_grad_to_columns(g: &[f32], y: &[f32], relu: bool, [batch, out, positio
         let at = (b * out + o) * positions;
         let (g, y) = (&g[at..][..positions], &y[at..][..positions]);
         if relu {
-            line.iter_mut().zip(g.iter().zip(y)).for_each(|(c, (&g, &y))| *c = if y > 0.0 { g } else { 0.0 });
+            line.iter_mut().zip(g.iter().zip(y)).for_each(|(c, (&g, &y))| *c = relu_gradient(g, y));
         } else {
             line.copy_from_slice(g);
         }

@@ -3,7 +3,7 @@
 //! and as many again backward), and every convolution of the encoder and the U-Net is followed by
 //! one: fused, each direction is two passes.
 
-use crate::kernels::{contiguous_inputs, map_chunks};
+use crate::kernels::{contiguous_inputs, map_chunks, relu_gradient};
 use candle_core::{CpuStorage, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 use std::sync::OnceLock;
@@ -178,8 +178,7 @@ impl CustomOp3 for GroupNormGrad<'_> {
     ) -> Result<(CpuStorage, Shape)> {
         let [x, grad, y] = contiguous_inputs([(xs, xl), (gs, gl), (ys, yl)], "GroupNorm")?;
         let relu = self.relu;
-        // The ReLU's mask (its gradient at an output of exactly zero is zero, as candle's).
-        let masked = move |g: f32, y: f32| if relu && y <= 0.0 { 0.0 } else { g };
+        let masked = move |g: f32, y: f32| if relu { relu_gradient(g, y) } else { g };
         let weight = &self.weight;
         let geometry = Groups::of(xl.dims(), self.groups);
         let (spatial, per_group) = (geometry.spatial, geometry.per_group());

@@ -56,6 +56,12 @@ pub(crate) fn map_zip<const N: usize>(inputs: [&[f32]; N], f: impl Fn([f32; N]) 
     if len >= PARALLEL_MIN { (0..len).into_par_iter().map(at).collect() } else { (0..len).map(at).collect() }
 }
 
+/// The gradient `g` through a ReLU whose output was `y`: zero where the output is zero (candle's
+/// convention at an input of exactly zero). `y` comes from `f32::max`, so it is never NaN.
+pub(crate) fn relu_gradient(g: f32, y: f32) -> f32 {
+    if y > 0.0 { g } else { 0.0 }
+}
+
 /// [`map_chunks`] for its side effects.
 pub(crate) fn for_each_chunk<T: Send>(data: &mut [T], chunk_len: usize, f: impl Fn(usize, &mut [T]) + Sync + Send) {
     map_chunks(data, chunk_len, f);
