@@ -79,6 +79,12 @@ impl Patches {
         Some(Tap { rows, columns, first: y * self.width + x })
     }
 
+    /// [`Patches::tap`] of every kernel tap, in row order within a channel: the same for every
+    /// channel, so worked out once per convolution.
+    fn taps(&self) -> Vec<Option<Tap>> {
+        (0..self.kh * self.kw).map(|tap| self.tap(tap / self.kw, tap % self.kw)).collect()
+    }
+
     /// Whether output and input rows are equally long at stride 1 ("same" padding): then a tap's
     /// inputs for consecutive output rows are one contiguous run of the input plane.
     fn row_aligned(&self) -> bool {
@@ -117,15 +123,16 @@ impl Tap {
 fn im2col(p: &Patches, x: &[f32]) -> Vec<f32> {
     let batch = x.len() / p.image();
     let (positions, wo, plane_len, stride) = (p.positions(), p.out.1, p.height * p.width, p.stride);
+    let (taps, row_aligned) = (p.taps(), p.row_aligned());
     let mut cols = vec![0f32; p.rows() * batch * positions];
     // Rows are independent: large batches fill them on rayon's threads (as candle's gemm).
     for_each_chunk(&mut cols, batch * positions, |row, line| {
-        let (c, ky, kx) = (row / (p.kh * p.kw), row / p.kw % p.kh, row % p.kw);
-        let Some(tap) = p.tap(ky, kx) else { return };
+        let (c, tap) = (row / taps.len(), row % taps.len());
+        let Some(tap) = taps[tap] else { return };
         let Tap { rows: (top, bottom), columns: (lo, hi), first } = tap;
         for (b, block) in line.chunks_exact_mut(positions).enumerate() {
             let plane = &x[(b * p.channels + c) * plane_len..][..plane_len];
-            if p.row_aligned() {
+            if row_aligned {
                 // One shifted copy for all rows, then the columns it wrapped into are cleared.
                 let run = tap.run(wo);
                 block[run.clone()].copy_from_slice(&plane[first..][..run.len()]);
@@ -157,9 +164,11 @@ fn col2im(p: &Patches, cols: &[f32], batch: usize) -> Vec<f32> {
     let (positions, wo, stride, plane_len) = (p.positions(), p.out.1, p.stride, p.height * p.width);
     // Each tap's geometry, and for row-aligned convolutions which positions of its run are inside
     // the image: the same for every channel.
-    let taps: Vec<Option<(Tap, Vec<bool>)>> = (0..p.kh * p.kw)
+    let taps: Vec<Option<(Tap, Vec<bool>)>> = p
+        .taps()
+        .into_iter()
         .map(|tap| {
-            p.tap(tap / p.kw, tap % p.kw).map(|t| {
+            tap.map(|t| {
                 let (lo, hi) = t.columns;
                 let inside = if p.row_aligned() {
                     t.run(wo).map(|o| (lo..hi).contains(&(o % wo))).collect()
@@ -206,6 +215,36 @@ fn col2im(p: &Patches, cols: &[f32], batch: usize) -> Vec<f32> {
     image
 }
 
+/// Patch columns up to which [`few_columns_product`] replaces one product over the whole batch:
+/// inference at batch 1, where a U-Net's layers see 2 to 8 positions.
+const FEW_COLUMNS: usize = 8;
+
+/// `weight` [O, K] (from `offset` in its storage) x `columns` [K, N] for a few columns, as
+/// products of at most 256 outputs with K contiguous on both sides. gemm takes its dot-product
+/// kernels for those and reads each weight once; for the whole [O, N] it repacks the weights on
+/// every call, 2.5 to 8 times slower at N = 8 down to 2 (the `ddim10_chunk` bench).
+fn few_columns_product(
+    ws: &CpuStorage,
+    offset: usize,
+    (out, k): (usize, usize),
+    columns: &[f32],
+    n: usize,
+) -> Result<CpuStorage> {
+    // [K, N] to [N, K], seen as [K, N] with K contiguous.
+    let transposed: Vec<f32> = (0..n * k).map(|i| columns[i % k * n + i / k]).collect();
+    let transposed = CpuStorage::F32(transposed);
+    let rhs = Layout::contiguous((n, k)).transpose(0, 1)?;
+    let block = (256 / n).max(1);
+    let mut product = Vec::with_capacity(out * n);
+    for start in (0..out).step_by(block) {
+        let rows = block.min(out - start);
+        let weight = Layout::contiguous_with_offset((rows, k), offset + start * k);
+        let part = ws.matmul(&transposed, (1, rows, n, k), &weight, &rhs)?;
+        product.extend_from_slice(part.as_slice::<f32>()?);
+    }
+    Ok(CpuStorage::F32(product))
+}
+
 /// One convolution over a batch: `x` [B, C, H, W] and `weight` [O, C, kh, kw] to the output
 /// [B, O, Ho, Wo], optionally through a ReLU. The forward gathers the patch matrix once and keeps
 /// it for the backward's kernel gradient; the patches never become a tensor of the graph, so
@@ -228,8 +267,13 @@ impl CustomOp2 for Convolution {
         let (batch, out, positions) = (x.len() / p.image(), wl.dims()[0], p.positions());
         let columns = CpuStorage::F32(im2col(p, x));
         // [O, rows] x [rows, B*Ho*Wo]: one product for the whole batch.
-        let weight = Layout::contiguous_with_offset((out, p.rows()), wl.start_offset());
-        let product = ws.matmul(&columns, (1, out, batch * positions, p.rows()), &weight, &p.columns_layout(batch))?;
+        let n = batch * positions;
+        let product = if n <= FEW_COLUMNS {
+            few_columns_product(ws, wl.start_offset(), (out, p.rows()), columns.as_slice::<f32>()?, n)?
+        } else {
+            let weight = Layout::contiguous_with_offset((out, p.rows()), wl.start_offset());
+            ws.matmul(&columns, (1, out, n, p.rows()), &weight, &p.columns_layout(batch))?
+        };
         let product = product.as_slice::<f32>()?;
         // [O, B, Ho*Wo] to [B, O, Ho*Wo], with the activation on the way.
         let mut y = vec![0f32; batch * out * positions];
@@ -441,7 +485,16 @@ mod tests {
     #[test]
     fn matches_candle_conv2d_forward_and_backward_with_and_without_relu() {
         let dev = Device::Cpu;
-        let cases = [(1, 1, 3, 7, 3), (2, 1, 3, 8, 3), (2, 0, 1, 9, 2), (1, 2, 5, 6, 1), (3, 2, 3, 11, 2)];
+        // The last two have at most 8 output positions in all: the few-columns product.
+        let cases = [
+            (1, 1, 3, 7, 3),
+            (2, 1, 3, 8, 3),
+            (2, 0, 1, 9, 2),
+            (1, 2, 5, 6, 1),
+            (3, 2, 3, 11, 2),
+            (1, 1, 3, 2, 1),
+            (2, 1, 3, 3, 2),
+        ];
         let shapes = cases.into_iter().flat_map(|c @ (.., size, _)| [(c, size), (c, size + 3)]);
         for (((stride, pad, k, size, batch), size_w), relu) in shapes.flat_map(|c| [(c, false), (c, true)]) {
             let x =
@@ -555,6 +608,26 @@ mod tests {
                 .expect("cols");
             let (ours, direct) = (col2im(&p, &cols, batch), direct_image(&p, &cols, batch));
             assert!(ours.iter().zip(&direct).all(|(a, b)| a.to_bits() == b.to_bits()), "col2im, {case}");
+        }
+    }
+
+    #[test]
+    fn few_columns_products_equal_one_product_over_all_outputs() {
+        let dev = Device::Cpu;
+        // 300 outputs: blocks of 256 / N that do not divide it, and an offset into the storage.
+        let (out, k, offset) = (300, 37, 5);
+        let weight = Tensor::randn(0f32, 1.0, offset + out * k, &dev).expect("w");
+        let ws = CpuStorage::F32(weight.to_vec1::<f32>().expect("w"));
+        for n in 1..=FEW_COLUMNS {
+            let columns = Tensor::randn(0f32, 1.0, k * n, &dev).and_then(|t| t.to_vec1::<f32>()).expect("cols");
+            let ours = few_columns_product(&ws, offset, (out, k), &columns, n).expect("ours");
+            let lhs = Layout::contiguous_with_offset((out, k), offset);
+            let one = ws.matmul(&CpuStorage::F32(columns), (1, out, n, k), &lhs, &Layout::contiguous((k, n)));
+            let (ours, one) = (ours.as_slice::<f32>().expect("f32"), one.expect("one product"));
+            let one = one.as_slice::<f32>().expect("f32");
+            assert_eq!(ours.len(), out * n);
+            let worst = ours.iter().zip(one).map(|(a, b)| (a - b).abs() / b.abs().max(1.0)).fold(0f32, f32::max);
+            assert!(worst < 1e-5, "N = {n}: relative difference {worst}");
         }
     }
 
