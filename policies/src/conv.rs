@@ -7,7 +7,7 @@
 //! mask in the pass that puts the gradient back: the elementwise passes around a convolution are
 //! what dominated its time. A convolution is one op of the graph, with the patches inside it.
 
-use crate::kernels::{contiguous_f32, contiguous_inputs, for_each_chunk, relu_gradient};
+use crate::kernels::{collect_rows, contiguous_f32, contiguous_inputs, for_each_chunk, relu_gradient};
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
@@ -85,11 +85,129 @@ impl Patches {
         (0..self.kh * self.kw).map(|tap| self.tap(tap / self.kw, tap % self.kw)).collect()
     }
 
-    /// Whether output and input rows are equally long at stride 1 ("same" padding): then a tap's
-    /// inputs for consecutive output rows are one contiguous run of the input plane.
-    fn row_aligned(&self) -> bool {
-        self.stride == 1 && self.out.1 == self.width
+    /// Whether the input splits into stride x stride phase planes (the inputs at row y, column x
+    /// with y and x fixed modulo the stride) each exactly the output's size: "same" padding at
+    /// stride 1, or an image twice the output at stride 2. Then a tap reads one phase plane,
+    /// shifted, and its patch row over the whole batch is one shifted, masked copy.
+    fn phased(&self) -> bool {
+        self.height == self.stride * self.out.0 && self.width == self.stride * self.out.1
     }
+
+    /// For a phased convolution, each tap's phase plane, its shift in that plane (flat, over
+    /// [B, Ho, Wo]) and which of the batch's output positions it reads inside the image (all
+    /// ones) or in the padding (zero), as an AND mask for the values' bits.
+    fn phase_taps(&self, batch: usize) -> Vec<PhaseTap> {
+        let (ho, wo) = self.out;
+        let split = |k: usize, pad: usize| {
+            let d = k as isize - pad as isize;
+            let s = self.stride as isize;
+            (d.rem_euclid(s) as usize, d.div_euclid(s))
+        };
+        (0..self.kh * self.kw)
+            .map(|tap| {
+                let ((py, sy), (px, sx)) = (split(tap / self.kw, self.pad.0), split(tap % self.kw, self.pad.1));
+                let inside = |o: usize, shift: isize, len: usize| (0..len as isize).contains(&(o as isize + shift));
+                let image: Vec<u32> = (0..ho * wo)
+                    .map(|q| if inside(q / wo, sy, ho) && inside(q % wo, sx, wo) { u32::MAX } else { 0 })
+                    .collect();
+                PhaseTap { phase: py * self.stride + px, shift: sy * wo as isize + sx, mask: image.repeat(batch) }
+            })
+            .collect()
+    }
+}
+
+/// One kernel tap of a phased convolution (see [`Patches::phased`]).
+#[derive(Debug, Clone)]
+struct PhaseTap {
+    phase: usize,
+    shift: isize,
+    mask: Vec<u32>,
+}
+
+impl PhaseTap {
+    /// The positions [lo, hi) of a patch row of `n` whose shifted source lies inside the
+    /// phase block of `n` (the others are masked anyway).
+    fn span(&self, n: usize) -> (usize, usize) {
+        let lo = self.shift.min(0).unsigned_abs().min(n);
+        let hi = n.saturating_sub(self.shift.max(0).unsigned_abs()).max(lo);
+        (lo, hi)
+    }
+}
+
+/// [B, C, H, W] to phase planes [C, stride * stride, B, Ho, Wo] (see [`Patches::phased`]).
+fn to_phases(p: &Patches, x: &[f32], batch: usize) -> Vec<f32> {
+    let (ho, wo, s, n) = (p.out.0, p.out.1, p.stride, batch * p.positions());
+    let mut planes = vec![0f32; p.channels * s * s * n];
+    for_each_chunk(&mut planes, n, |index, block| {
+        let (c, phase) = (index / (s * s), index % (s * s));
+        let (py, px) = (phase / s, phase % s);
+        for (b, out) in block.chunks_exact_mut(ho * wo).enumerate() {
+            let plane = &x[(b * p.channels + c) * p.height * p.width..][..p.height * p.width];
+            if s == 1 {
+                out.copy_from_slice(plane);
+                continue;
+            }
+            for (i, line) in out.chunks_exact_mut(wo).enumerate() {
+                let src = &plane[(i * s + py) * p.width + px..];
+                line.iter_mut().zip(src.iter().step_by(s)).for_each(|(v, &x)| *v = x);
+            }
+        }
+    });
+    planes
+}
+
+/// The adjoint of [`to_phases`] (each input element is in exactly one phase plane).
+fn from_phases(p: &Patches, planes: &[f32], batch: usize) -> Vec<f32> {
+    let (ho, wo, s, n) = (p.out.0, p.out.1, p.stride, batch * p.positions());
+    let mut image = vec![0f32; batch * p.image()];
+    for_each_chunk(&mut image, p.height * p.width, |index, plane| {
+        let (b, c) = (index / p.channels, index % p.channels);
+        for phase in 0..s * s {
+            let src = &planes[(c * s * s + phase) * n + b * ho * wo..][..ho * wo];
+            if s == 1 {
+                plane.copy_from_slice(src);
+                continue;
+            }
+            let (py, px) = (phase / s, phase % s);
+            for (i, line) in src.chunks_exact(wo).enumerate() {
+                let dst = &mut plane[(i * s + py) * p.width + px..];
+                dst.iter_mut().step_by(s).zip(line).for_each(|(d, &v)| *d = v);
+            }
+        }
+    });
+    image
+}
+
+/// [`im2col`] of a phased convolution: each patch row one shifted, masked copy of a phase block.
+fn im2col_phased(p: &Patches, x: &[f32], batch: usize) -> Vec<f32> {
+    let (n, phases) = (batch * p.positions(), p.stride * p.stride);
+    let (planes, taps) = (to_phases(p, x, batch), p.phase_taps(batch));
+    collect_rows(p.rows(), n, |row| {
+        let (c, tap) = (row / taps.len(), &taps[row % taps.len()]);
+        let (lo, hi) = tap.span(n);
+        let src = &planes[(c * phases + tap.phase) * n..][..n][lo.saturating_add_signed(tap.shift)..][..hi - lo];
+        let inside = src.iter().zip(&tap.mask[lo..hi]).map(|(&v, &m)| f32::from_bits(v.to_bits() & m));
+        std::iter::repeat_n(0.0, lo).chain(inside).chain(std::iter::repeat_n(0.0, n - hi))
+    })
+}
+
+/// [`col2im`] of a phased convolution: each channel's patch rows added, shifted and masked, into
+/// its phase planes in tap order. A masked position adds +0.0, which leaves every sum unchanged
+/// (no sum starting at +0.0 is ever -0.0), so the sums are the direct ones bit for bit.
+fn col2im_phased(p: &Patches, cols: &[f32], batch: usize) -> Vec<f32> {
+    let (n, phases) = (batch * p.positions(), p.stride * p.stride);
+    let taps = p.phase_taps(batch);
+    let mut planes = vec![0f32; p.channels * phases * n];
+    for_each_chunk(&mut planes, phases * n, |c, blocks| {
+        for (t, tap) in taps.iter().enumerate() {
+            let row = &cols[(c * taps.len() + t) * n..][..n];
+            let (lo, hi) = tap.span(n);
+            let dst = &mut blocks[tap.phase * n..][..n][lo.saturating_add_signed(tap.shift)..][..hi - lo];
+            let sums = dst.iter_mut().zip(row[lo..hi].iter().zip(&tap.mask[lo..hi]));
+            sums.for_each(|(d, (&v, &m))| *d += f32::from_bits(v.to_bits() & m));
+        }
+    });
+    from_phases(p, &planes, batch)
 }
 
 /// The valid span of an axis for kernel offset `k`: output index o reads input o * stride + k -
@@ -111,19 +229,14 @@ struct Tap {
     first: usize,
 }
 
-impl Tap {
-    /// The output positions from the first valid one to the last, in an output `wo` wide: for a
-    /// row-aligned convolution, one contiguous run of the input plane starting at `first`.
-    fn run(&self, wo: usize) -> std::ops::Range<usize> {
-        self.rows.0 * wo + self.columns.0..(self.rows.1 - 1) * wo + self.columns.1
-    }
-}
-
 /// [B, C, H, W] to patches [C*kh*kw, B*Ho*Wo], zero where a tap falls in the padding.
 fn im2col(p: &Patches, x: &[f32]) -> Vec<f32> {
     let batch = x.len() / p.image();
+    if p.phased() {
+        return im2col_phased(p, x, batch);
+    }
     let (positions, wo, plane_len, stride) = (p.positions(), p.out.1, p.height * p.width, p.stride);
-    let (taps, row_aligned) = (p.taps(), p.row_aligned());
+    let taps = p.taps();
     let mut cols = vec![0f32; p.rows() * batch * positions];
     // Rows are independent: large batches fill them on rayon's threads (as candle's gemm).
     for_each_chunk(&mut cols, batch * positions, |row, line| {
@@ -132,16 +245,6 @@ fn im2col(p: &Patches, x: &[f32]) -> Vec<f32> {
         let Tap { rows: (top, bottom), columns: (lo, hi), first } = tap;
         for (b, block) in line.chunks_exact_mut(positions).enumerate() {
             let plane = &x[(b * p.channels + c) * plane_len..][..plane_len];
-            if row_aligned {
-                // One shifted copy for all rows, then the columns it wrapped into are cleared.
-                let run = tap.run(wo);
-                block[run.clone()].copy_from_slice(&plane[first..][..run.len()]);
-                for line in block[top * wo..bottom * wo].chunks_exact_mut(wo) {
-                    line[..lo].fill(0.0);
-                    line[hi..].fill(0.0);
-                }
-                continue;
-            }
             for (i, oy) in (top..bottom).enumerate() {
                 let src = &plane[first + i * stride * p.width..];
                 let out = &mut block[oy * wo + lo..oy * wo + hi];
@@ -161,40 +264,17 @@ fn im2col(p: &Patches, x: &[f32]) -> Vec<f32> {
 /// taps are summed into a [B, H, W] block first, reading the patch rows front to back, then the
 /// blocks are put in [B, C, H, W] order: summing plane by plane would read the rows at a stride.
 fn col2im(p: &Patches, cols: &[f32], batch: usize) -> Vec<f32> {
+    if p.phased() {
+        return col2im_phased(p, cols, batch);
+    }
     let (positions, wo, stride, plane_len) = (p.positions(), p.out.1, p.stride, p.height * p.width);
-    // Each tap's geometry, and for row-aligned convolutions which positions of its run are inside
-    // the image: the same for every channel.
-    let taps: Vec<Option<(Tap, Vec<bool>)>> = p
-        .taps()
-        .into_iter()
-        .map(|tap| {
-            tap.map(|t| {
-                let (lo, hi) = t.columns;
-                let inside = if p.row_aligned() {
-                    t.run(wo).map(|o| (lo..hi).contains(&(o % wo))).collect()
-                } else {
-                    Vec::new()
-                };
-                (t, inside)
-            })
-        })
-        .collect();
+    let taps = p.taps();
     let mut by_channel = vec![0f32; batch * p.image()];
     for_each_chunk(&mut by_channel, batch * plane_len, |c, planes| {
         for (tap, geometry) in taps.iter().enumerate() {
-            let Some((tap_geometry, inside)) = geometry else { continue };
-            let Tap { rows: (top, bottom), columns: (lo, hi), first } = *tap_geometry;
+            let Some(Tap { rows: (top, bottom), columns: (lo, hi), first }) = *geometry else { continue };
             let row = &cols[(c * taps.len() + tap) * batch * positions..][..batch * positions];
             for (plane, block) in planes.chunks_exact_mut(plane_len).zip(row.chunks_exact(positions)) {
-                if p.row_aligned() {
-                    // One shifted run per plane, as in `im2col`, adding only the positions inside
-                    // the image. Adding 0.0 instead leaves a sum unchanged (no sum starting at
-                    // +0.0 is ever -0.0), so the result is the line-by-line one, bit for bit.
-                    let run = tap_geometry.run(wo);
-                    let sums = plane[first..][..run.len()].iter_mut().zip(&block[run]);
-                    sums.zip(inside).for_each(|((d, &v), &inside)| *d += if inside { v } else { 0.0 });
-                    continue;
-                }
                 for (i, oy) in (top..bottom).enumerate() {
                     let dst = &mut plane[first + i * stride * p.width..];
                     let line = &block[oy * wo + lo..oy * wo + hi];
@@ -276,15 +356,11 @@ impl CustomOp2 for Convolution {
         };
         let product = product.as_slice::<f32>()?;
         // [O, B, Ho*Wo] to [B, O, Ho*Wo], with the activation on the way.
-        let mut y = vec![0f32; batch * out * positions];
-        for_each_chunk(&mut y, positions, |i, line| {
+        let relu = self.relu;
+        let y = collect_rows(batch * out, positions, |i| {
             let (b, o) = (i / out, i % out);
             let src = &product[(o * batch + b) * positions..][..positions];
-            if self.relu {
-                line.iter_mut().zip(src).for_each(|(y, &v)| *y = v.max(0.0));
-            } else {
-                line.copy_from_slice(src);
-            }
+            src.iter().map(move |&v| if relu { v.max(0.0) } else { v })
         });
         // An op runs its forward once: a second `set` cannot happen, and would keep equal patches.
         let _ = self.columns.set(columns);
@@ -348,7 +424,10 @@ impl CustomOp3 for ConvolutionGrad<'_> {
             Vec::new()
         };
         let grad_weight_t = grad_weight_t.as_slice::<f32>()?;
-        packed.extend((0..out * rows).map(|i| grad_weight_t[i % rows * out + i / rows]));
+        packed.reserve(out * rows);
+        for o in 0..out {
+            packed.extend(grad_weight_t[o..].iter().step_by(out).take(rows));
+        }
         let len = packed.len();
         Ok((CpuStorage::F32(packed), Shape::from(len)))
     }
@@ -357,18 +436,12 @@ impl CustomOp3 for ConvolutionGrad<'_> {
 /// The gradient of an output [B, O, Ho*Wo] as [O, B*Ho*Wo], the order of the patch matrix's
 /// columns; zero where the ReLU (if any) was off.
 fn output_grad_to_columns(g: &[f32], y: &[f32], relu: bool, [batch, out, positions]: [usize; 3]) -> Vec<f32> {
-    let mut columns = vec![0f32; g.len()];
-    for_each_chunk(&mut columns, positions, |i, line| {
+    collect_rows(out * batch, positions, |i| {
         let (o, b) = (i / batch, i % batch);
         let at = (b * out + o) * positions;
         let (g, y) = (&g[at..][..positions], &y[at..][..positions]);
-        if relu {
-            line.iter_mut().zip(g.iter().zip(y)).for_each(|(c, (&g, &y))| *c = relu_gradient(g, y));
-        } else {
-            line.copy_from_slice(g);
-        }
-    });
-    columns
+        g.iter().zip(y).map(move |(&g, &y)| if relu { relu_gradient(g, y) } else { g })
+    })
 }
 
 fn convolve(x: &Tensor, weight: &Tensor, stride: usize, pad: (usize, usize), relu: bool) -> Result<Tensor> {
