@@ -414,15 +414,19 @@ impl CustomOp3 for ConvolutionGrad<'_> {
         // [rows, N] x [N, O]: the kernel gradient, transposed. gemm runs this orientation (many
         // rows, few columns) about twice as fast as [O, N] x [N, rows], with the same sums.
         let grad_t = grad_layout.transpose(0, 1)?;
-        let grad_weight_t = self.columns.matmul(&grad, (1, rows, out, n), &p.columns_layout(batch), &grad_t)?;
-        let mut packed = if self.input {
+        let kernel_grad = || self.columns.matmul(&grad, (1, rows, out, n), &p.columns_layout(batch), &grad_t);
+        let input_grad = || -> Result<Vec<f32>> {
+            if !self.input {
+                return Ok(Vec::new());
+            }
             // [rows, O] x [O, N]: the patches' gradient, summed back into the images.
             let weight_t = Layout::contiguous_with_offset((out, rows), wl.start_offset()).transpose(0, 1)?;
             let grad_columns = ws.matmul(&grad, (1, rows, n, out), &weight_t, &grad_layout)?;
-            col2im(p, grad_columns.as_slice::<f32>()?, batch)
-        } else {
-            Vec::new()
+            Ok(col2im(p, grad_columns.as_slice::<f32>()?, batch))
         };
+        // Independent: side by side on two threads (gemm alone gains little from the second).
+        let (grad_weight_t, packed) = rayon::join(kernel_grad, input_grad);
+        let (grad_weight_t, mut packed) = (grad_weight_t?, packed?);
         let grad_weight_t = grad_weight_t.as_slice::<f32>()?;
         packed.reserve(out * rows);
         for o in 0..out {

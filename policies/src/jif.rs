@@ -124,7 +124,10 @@ impl JifModel {
                 _ => None,
             },
         };
-        let x = self.encoder.forward(&both)?;
+        // The student and the teacher encode independently: on two threads, side by side (the
+        // same values as one after the other; each network alone scales poorly to two cores).
+        let (x, target) = rayon::join(|| self.encoder.forward(&both), || teacher.forward(later));
+        let (x, target) = (x?, target?.detach());
         let (x_t, x_later) = (x.narrow(0, 0, b)?, x.narrow(0, b, b)?);
         let stats = self.inverse.forward(&Tensor::cat(&[&x_t, &x_later], 1)?)?;
         let z = self.latent_action_dim;
@@ -132,7 +135,6 @@ impl JifModel {
         let eps = rng.normal_tensor((b, z), 0.0, 1.0, mu.device())?;
         let z_t = (&mu + (logvar.affine(0.5, 0.0)?.exp()? * eps)?)?;
         let predicted = self.forward_dynamics.forward(&Tensor::cat(&[&x_t, &z_t], 1)?)?;
-        let target = teacher.forward(later)?.detach();
         let (dynamo, cosine, covariance) = dynamo_loss(&predicted, &target, config.lambda)?;
         let kl = kl_standard_normal(&mu, &logvar)?;
         let total = (dynamo + (&kl * config.beta)?)?;

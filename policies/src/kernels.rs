@@ -62,21 +62,10 @@ pub(crate) fn relu_gradient(g: f32, y: f32) -> f32 {
     if y > 0.0 { g } else { 0.0 }
 }
 
-/// `rows` rows of `len` values, row `r` being `values(r)` (exactly `len` of them). On one thread
-/// the rows are appended in order, so the buffer is written once; on several, large outputs are
-/// filled in parallel over a zeroed buffer. The values are the same either way.
-pub(crate) fn collect_rows<I: Iterator<Item = f32>>(
-    rows: usize,
-    len: usize,
-    values: impl Fn(usize) -> I + Sync + Send,
-) -> Vec<f32> {
-    if rows * len >= PARALLEL_MIN && rayon::current_num_threads() > 1 {
-        let mut out = vec![0f32; rows * len];
-        out.par_chunks_exact_mut(len.max(1)).enumerate().for_each(|(r, row)| {
-            row.iter_mut().zip(values(r)).for_each(|(d, v)| *d = v);
-        });
-        return out;
-    }
+/// `rows` rows of `len` values, row `r` being `values(r)`, appended in order on the calling
+/// thread: the buffer is written once, where filling it on rayon's threads needs it zeroed first
+/// and, measured on the JIF step with two threads, is slower.
+pub(crate) fn collect_rows<I: Iterator<Item = f32>>(rows: usize, len: usize, values: impl Fn(usize) -> I) -> Vec<f32> {
     let mut out = Vec::with_capacity(rows * len);
     for r in 0..rows {
         out.extend(values(r).take(len));
