@@ -93,33 +93,51 @@ impl Patches {
         self.height == self.stride * self.out.0 && self.width == self.stride * self.out.1
     }
 
-    /// For a phased convolution, each tap's phase plane, its shift in that plane (flat, over
+    /// For a phased convolution, the phase planes its taps read (phase py * stride + px, in
+    /// order) and for each tap: which of them it reads, its shift in that plane (flat, over
     /// [B, Ho, Wo]) and which of the batch's output positions it reads inside the image (all
     /// ones) or in the padding (zero), as an AND mask for the values' bits.
-    fn phase_taps(&self, batch: usize) -> Vec<PhaseTap> {
+    fn phase_taps(&self, batch: usize) -> (Vec<usize>, Vec<PhaseTap>) {
         let (ho, wo) = self.out;
         let split = |k: usize, pad: usize| {
             let d = k as isize - pad as isize;
             let s = self.stride as isize;
             (d.rem_euclid(s) as usize, d.div_euclid(s))
         };
-        (0..self.kh * self.kw)
+        let taps: Vec<(usize, isize, isize)> = (0..self.kh * self.kw)
             .map(|tap| {
                 let ((py, sy), (px, sx)) = (split(tap / self.kw, self.pad.0), split(tap % self.kw, self.pad.1));
-                let inside = |o: usize, shift: isize, len: usize| (0..len as isize).contains(&(o as isize + shift));
+                (py * self.stride + px, sy, sx)
+            })
+            .collect();
+        let mut phases: Vec<usize> = taps.iter().map(|&(phase, ..)| phase).collect();
+        phases.sort_unstable();
+        phases.dedup();
+        let inside = |o: usize, shift: isize, len: usize| (0..len as isize).contains(&(o as isize + shift));
+        let taps = taps
+            .into_iter()
+            .map(|(phase, sy, sx)| {
                 let image: Vec<u32> = (0..ho * wo)
                     .map(|q| if inside(q / wo, sy, ho) && inside(q % wo, sx, wo) { u32::MAX } else { 0 })
                     .collect();
-                PhaseTap { phase: py * self.stride + px, shift: sy * wo as isize + sx, mask: image.repeat(batch) }
+                let plane = phases.iter().position(|&p| p == phase).unwrap_or(0);
+                PhaseTap { plane, shift: sy * wo as isize + sx, mask: image.repeat(batch) }
             })
-            .collect()
+            .collect();
+        (phases, taps)
+    }
+
+    /// A 1x1 kernel without padding: its one patch row per channel is its phase plane itself.
+    fn pointwise(&self) -> bool {
+        self.kh * self.kw == 1 && self.pad == (0, 0)
     }
 }
 
 /// One kernel tap of a phased convolution (see [`Patches::phased`]).
 #[derive(Debug, Clone)]
 struct PhaseTap {
-    phase: usize,
+    /// Which of the convolution's phase planes it reads.
+    plane: usize,
     shift: isize,
     mask: Vec<u32>,
 }
@@ -134,12 +152,13 @@ impl PhaseTap {
     }
 }
 
-/// [B, C, H, W] to phase planes [C, stride * stride, B, Ho, Wo] (see [`Patches::phased`]).
-fn to_phases(p: &Patches, x: &[f32], batch: usize) -> Vec<f32> {
+/// [B, C, H, W] to the phase planes `phases` of each channel, [C, phases, B, Ho, Wo] (see
+/// [`Patches::phased`]).
+fn to_phases(p: &Patches, x: &[f32], batch: usize, phases: &[usize]) -> Vec<f32> {
     let (ho, wo, s, n) = (p.out.0, p.out.1, p.stride, batch * p.positions());
-    let mut planes = vec![0f32; p.channels * s * s * n];
+    let mut planes = vec![0f32; p.channels * phases.len() * n];
     for_each_chunk(&mut planes, n, |index, block| {
-        let (c, phase) = (index / (s * s), index % (s * s));
+        let (c, phase) = (index / phases.len(), phases[index % phases.len()]);
         let (py, px) = (phase / s, phase % s);
         for (b, out) in block.chunks_exact_mut(ho * wo).enumerate() {
             let plane = &x[(b * p.channels + c) * p.height * p.width..][..p.height * p.width];
@@ -148,30 +167,31 @@ fn to_phases(p: &Patches, x: &[f32], batch: usize) -> Vec<f32> {
                 continue;
             }
             for (i, line) in out.chunks_exact_mut(wo).enumerate() {
-                let src = &plane[(i * s + py) * p.width + px..];
-                line.iter_mut().zip(src.iter().step_by(s)).for_each(|(v, &x)| *v = x);
+                let src = plane[(i * s + py) * p.width..][..p.width].chunks_exact(s);
+                line.iter_mut().zip(src).for_each(|(v, x)| *v = x[px]);
             }
         }
     });
     planes
 }
 
-/// The adjoint of [`to_phases`] (each input element is in exactly one phase plane).
-fn from_phases(p: &Patches, planes: &[f32], batch: usize) -> Vec<f32> {
+/// The adjoint of [`to_phases`]: each input element is in exactly one phase plane, and is zero
+/// where no tap reads its phase.
+fn from_phases(p: &Patches, planes: &[f32], batch: usize, phases: &[usize]) -> Vec<f32> {
     let (ho, wo, s, n) = (p.out.0, p.out.1, p.stride, batch * p.positions());
     let mut image = vec![0f32; batch * p.image()];
     for_each_chunk(&mut image, p.height * p.width, |index, plane| {
         let (b, c) = (index / p.channels, index % p.channels);
-        for phase in 0..s * s {
-            let src = &planes[(c * s * s + phase) * n + b * ho * wo..][..ho * wo];
+        for (slot, &phase) in phases.iter().enumerate() {
+            let src = &planes[(c * phases.len() + slot) * n + b * ho * wo..][..ho * wo];
             if s == 1 {
                 plane.copy_from_slice(src);
                 continue;
             }
             let (py, px) = (phase / s, phase % s);
             for (i, line) in src.chunks_exact(wo).enumerate() {
-                let dst = &mut plane[(i * s + py) * p.width + px..];
-                dst.iter_mut().step_by(s).zip(line).for_each(|(d, &v)| *d = v);
+                let dst = plane[(i * s + py) * p.width..][..p.width].chunks_exact_mut(s);
+                dst.zip(line).for_each(|(d, &v)| d[px] = v);
             }
         }
     });
@@ -180,12 +200,16 @@ fn from_phases(p: &Patches, planes: &[f32], batch: usize) -> Vec<f32> {
 
 /// [`im2col`] of a phased convolution: each patch row one shifted, masked copy of a phase block.
 fn im2col_phased(p: &Patches, x: &[f32], batch: usize) -> Vec<f32> {
-    let (n, phases) = (batch * p.positions(), p.stride * p.stride);
-    let (planes, taps) = (to_phases(p, x, batch), p.phase_taps(batch));
+    let n = batch * p.positions();
+    let (phases, taps) = p.phase_taps(batch);
+    let planes = to_phases(p, x, batch, &phases);
+    if p.pointwise() {
+        return planes;
+    }
     collect_rows(p.rows(), n, |row| {
         let (c, tap) = (row / taps.len(), &taps[row % taps.len()]);
         let (lo, hi) = tap.span(n);
-        let src = &planes[(c * phases + tap.phase) * n..][..n][lo.saturating_add_signed(tap.shift)..][..hi - lo];
+        let src = &planes[(c * phases.len() + tap.plane) * n..][..n][lo.saturating_add_signed(tap.shift)..][..hi - lo];
         let inside = src.iter().zip(&tap.mask[lo..hi]).map(|(&v, &m)| f32::from_bits(v.to_bits() & m));
         std::iter::repeat_n(0.0, lo).chain(inside).chain(std::iter::repeat_n(0.0, n - hi))
     })
@@ -195,19 +219,22 @@ fn im2col_phased(p: &Patches, x: &[f32], batch: usize) -> Vec<f32> {
 /// its phase planes in tap order. A masked position adds +0.0, which leaves every sum unchanged
 /// (no sum starting at +0.0 is ever -0.0), so the sums are the direct ones bit for bit.
 fn col2im_phased(p: &Patches, cols: &[f32], batch: usize) -> Vec<f32> {
-    let (n, phases) = (batch * p.positions(), p.stride * p.stride);
-    let taps = p.phase_taps(batch);
-    let mut planes = vec![0f32; p.channels * phases * n];
-    for_each_chunk(&mut planes, phases * n, |c, blocks| {
+    let n = batch * p.positions();
+    let (phases, taps) = p.phase_taps(batch);
+    if p.pointwise() {
+        return from_phases(p, cols, batch, &phases);
+    }
+    let mut planes = vec![0f32; p.channels * phases.len() * n];
+    for_each_chunk(&mut planes, phases.len() * n, |c, blocks| {
         for (t, tap) in taps.iter().enumerate() {
             let row = &cols[(c * taps.len() + t) * n..][..n];
             let (lo, hi) = tap.span(n);
-            let dst = &mut blocks[tap.phase * n..][..n][lo.saturating_add_signed(tap.shift)..][..hi - lo];
+            let dst = &mut blocks[tap.plane * n..][..n][lo.saturating_add_signed(tap.shift)..][..hi - lo];
             let sums = dst.iter_mut().zip(row[lo..hi].iter().zip(&tap.mask[lo..hi]));
             sums.for_each(|(d, (&v, &m))| *d += f32::from_bits(v.to_bits() & m));
         }
     });
-    from_phases(p, &planes, batch)
+    from_phases(p, &planes, batch, &phases)
 }
 
 /// The valid span of an axis for kernel offset `k`: output index o reads input o * stride + k -

@@ -52,6 +52,8 @@ pub(crate) fn map_values(input: &[f32], f: impl Fn(f32) -> f32 + Sync + Send) ->
 /// `f` of the values at each position of equally long `inputs`, in parallel for large inputs.
 pub(crate) fn map_zip<const N: usize>(inputs: [&[f32]; N], f: impl Fn([f32; N]) -> f32 + Sync + Send) -> Vec<f32> {
     let len = inputs.iter().map(|x| x.len()).min().unwrap_or(0);
+    // Each input cut to `len`, so that the index checks below fold away.
+    let inputs = inputs.map(|x| &x[..len]);
     let at = |i: usize| f(inputs.map(|x| x[i]));
     if len >= PARALLEL_MIN { (0..len).into_par_iter().map(at).collect() } else { (0..len).map(at).collect() }
 }
@@ -68,7 +70,8 @@ pub(crate) fn relu_gradient(g: f32, y: f32) -> f32 {
 pub(crate) fn collect_rows<I: Iterator<Item = f32>>(rows: usize, len: usize, values: impl Fn(usize) -> I) -> Vec<f32> {
     let mut out = Vec::with_capacity(rows * len);
     for r in 0..rows {
-        out.extend(values(r).take(len));
+        // Each row is `len` long; `take` here would make `extend` step its chain value by value.
+        out.extend(values(r));
     }
     out
 }
