@@ -120,6 +120,7 @@ impl Patches {
                 let image: Vec<u32> = (0..ho * wo)
                     .map(|q| if inside(q / wo, sy, ho) && inside(q % wo, sx, wo) { u32::MAX } else { 0 })
                     .collect();
+                // Always found: `phases` holds every tap's phase.
                 let plane = phases.iter().position(|&p| p == phase).unwrap_or(0);
                 PhaseTap { plane, shift: sy * wo as isize + sx, mask: image.repeat(batch) }
             })
@@ -689,20 +690,23 @@ mod tests {
     #[test]
     fn patches_and_their_adjoint_equal_direct_loops_bit_for_bit() {
         let dev = Device::Cpu;
-        // (channels, height, width, kernel, stride, pad): "same" padding (the row-aligned runs),
-        // stride 2, no padding, a 1x1 kernel, a kernel wider than the padding allows, one row.
+        // (channels, height, width, kernel, stride, pad). By phase planes: "same" padding, stride
+        // 2 on an even image, 1x1 kernels at strides 2 and 1 (their rows are the planes). Line by
+        // line: no padding, a kernel wider than the padding allows, stride 2 on an odd image.
         let cases = [
             (3, 6, 5, 3, 1, 1),
             (2, 7, 7, 5, 1, 2),
             (3, 8, 6, 3, 2, 1),
-            (2, 5, 6, 3, 1, 0),
             (4, 4, 4, 1, 2, 0),
-            (2, 3, 4, 3, 1, 2),
             (3, 1, 9, 1, 1, 0),
+            (2, 5, 6, 3, 1, 0),
+            (2, 3, 4, 3, 1, 2),
+            (2, 7, 7, 3, 2, 1),
         ];
-        for (channels, height, width, k, stride, pad) in cases {
+        for (index, (channels, height, width, k, stride, pad)) in cases.into_iter().enumerate() {
             let p = Patches::new([channels, height, width], (k, k.min(width)), stride, (pad.min(height), pad))
                 .expect("patches");
+            assert_eq!(p.phased(), index < 5, "{p:?} takes the other path");
             let batch = 3;
             let x = Tensor::randn(0f32, 1.0, batch * p.image(), &dev).and_then(|t| t.to_vec1::<f32>()).expect("x");
             let case = format!("{p:?}");
