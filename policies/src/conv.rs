@@ -376,7 +376,7 @@ impl CustomOp2 for Convolution {
         let columns = CpuStorage::F32(im2col(p, x));
         // [O, rows] x [rows, B*Ho*Wo]: one product for the whole batch.
         let n = batch * positions;
-        let product = if n <= FEW_COLUMNS {
+        let product = if (1..=FEW_COLUMNS).contains(&n) {
             few_columns_product(ws, wl.start_offset(), (out, p.rows()), columns.as_slice::<f32>()?, n)?
         } else {
             let weight = Layout::contiguous_with_offset((out, p.rows()), wl.start_offset());
@@ -477,8 +477,11 @@ fn output_grad_to_columns(g: &[f32], y: &[f32], relu: bool, [batch, out, positio
 }
 
 fn convolve(x: &Tensor, weight: &Tensor, stride: usize, pad: (usize, usize), relu: bool) -> Result<Tensor> {
-    let (_, channels, height, width) = x.dims4()?;
-    let (_, wc, kh, kw) = weight.dims4()?;
+    let (batch, channels, height, width) = x.dims4()?;
+    let (out, wc, kh, kw) = weight.dims4()?;
+    if batch == 0 || out == 0 || channels == 0 {
+        candle_core::bail!("convolution of {:?} with a kernel {:?}: an empty dimension", x.dims(), weight.dims());
+    }
     if wc != channels {
         candle_core::bail!("convolution of {channels} input channels with a kernel for {wc}");
     }
@@ -737,6 +740,19 @@ mod tests {
             let worst = ours.iter().zip(one).map(|(a, b)| (a - b).abs() / b.abs().max(1.0)).fold(0f32, f32::max);
             assert!(worst < 1e-5, "N = {n}: relative difference {worst}");
         }
+    }
+
+    #[test]
+    fn empty_batches_and_kernels_are_refused_with_an_error() {
+        let dev = Device::Cpu;
+        let w = Tensor::zeros((4, 3, 3, 3), candle_core::DType::F32, &dev).expect("w");
+        let empty = Tensor::zeros((0, 3, 6, 6), candle_core::DType::F32, &dev).expect("x");
+        let err = conv2d(&empty, &w, 1, (1, 1)).expect_err("an empty batch");
+        assert!(err.to_string().contains("empty dimension"), "{err}");
+        let x = Tensor::zeros((2, 3, 6, 6), candle_core::DType::F32, &dev).expect("x");
+        let no_outputs = Tensor::zeros((0, 3, 3, 3), candle_core::DType::F32, &dev).expect("w");
+        assert!(conv2d(&x, &no_outputs, 1, (1, 1)).is_err());
+        assert!(conv2d(&x, &w, 1, (1, 1)).is_ok());
     }
 
     #[test]
