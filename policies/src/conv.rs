@@ -2,7 +2,8 @@
 //! slow (it runs transposed convolutions) and its conv1d kernel gradient is wrong for batches above
 //! one. Here the patch matrix is laid out [C*kh*kw, B*Ho*Wo] (one row per kernel tap, the whole
 //! batch along the columns), so the output, the kernel gradient and the input gradient are each
-//! one matrix product over the whole batch, and the gathering loops write whole image lines. An
+//! one matrix product over the whole batch, and a patch row is one shifted, masked copy of a phase
+//! plane of the batch where the geometry allows (see `Patches::phased`), whole image lines else. An
 //! optional ReLU is applied in the same pass that puts the output in [B, O, Ho, Wo] order, and its
 //! mask in the pass that puts the gradient back: the elementwise passes around a convolution are
 //! what dominated its time. A convolution is one op of the graph, with the patches inside it.
