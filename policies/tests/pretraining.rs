@@ -206,3 +206,37 @@ fn tcl_pretraining_lowers_its_loss() {
     eprintln!("TCL loss {early:.4} -> {late:.4}");
     assert!(late < 0.8 * early, "the loss fell from {early} to {late} only");
 }
+
+#[test]
+fn jif_steps_give_the_same_weights_bit_for_bit_on_one_and_two_threads() {
+    // On two threads the student and the teacher encode side by side, the convolutions' gradients
+    // are computed side by side and the larger ops split their work: none of it may change a bit.
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+        pool.install(|| {
+            let config = JifConfig { encoder: tiny_encoder(true, true), ..JifConfig::default() };
+            let jif = Jif::new(config.clone(), 5, &Device::Cpu).expect("jif");
+            let mut opt = AdamW::new(jif.student_params.clone(), AdamWConfig { lr: 1e-3, ..AdamWConfig::default() });
+            let mut rng = Rng::new(9);
+            let (now, later) =
+                (common::random_input(&mut rng, 8, SIZE, true), common::random_input(&mut rng, 8, SIZE, true));
+            for _ in 0..3 {
+                let loss = jif.student.loss(&config, &jif.teacher, &now, &later, &mut rng).expect("loss").total;
+                opt.step(&loss.backward().expect("backward")).expect("step");
+                jif.update_teacher(opt.step_count(), 10).expect("teacher");
+            }
+            let bits = |params: &Params| -> Vec<(String, Vec<u32>)> {
+                let tensors = params.tensors().expect("tensors");
+                let values = |t: &Tensor| t.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("values");
+                tensors
+                    .iter()
+                    .map(|(name, t)| (name.clone(), values(t).iter().map(|v| v.to_bits()).collect()))
+                    .collect()
+            };
+            (bits(&jif.student_params), bits(&jif.teacher_params))
+        })
+    };
+    let (one, two) = (run(1), run(2));
+    assert!(!one.0.is_empty() && !one.1.is_empty());
+    assert_eq!(one, two);
+}
