@@ -12,6 +12,7 @@ use crate::kernels::{collect_rows, contiguous_f32, contiguous_inputs, for_each_c
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
+use std::ops::Range;
 use std::sync::OnceLock;
 
 /// Patch geometry of a convolution over [B, C, H, W] with a kh x kw kernel.
@@ -145,12 +146,13 @@ struct PhaseTap {
 }
 
 impl PhaseTap {
-    /// The positions [lo, hi) of a patch row of `n` whose shifted source lies inside the
-    /// phase block of `n` (the others are masked anyway).
-    fn span(&self, n: usize) -> (usize, usize) {
+    /// The positions of a patch row of `n` whose shifted source lies inside its phase block of
+    /// `n` (the others are masked anyway), and where in the block those sources are.
+    fn spans(&self, n: usize) -> (Range<usize>, Range<usize>) {
         let lo = self.shift.min(0).unsigned_abs().min(n);
         let hi = n.saturating_sub(self.shift.max(0).unsigned_abs()).max(lo);
-        (lo, hi)
+        let from = lo.saturating_add_signed(self.shift);
+        (lo..hi, from..from + (hi - lo))
     }
 }
 
@@ -210,10 +212,10 @@ fn im2col_phased(p: &Patches, x: &[f32], batch: usize) -> Vec<f32> {
     }
     collect_rows(p.rows(), n, |row| {
         let (c, tap) = (row / taps.len(), &taps[row % taps.len()]);
-        let (lo, hi) = tap.span(n);
-        let src = &planes[(c * phases.len() + tap.plane) * n..][..n][lo.saturating_add_signed(tap.shift)..][..hi - lo];
-        let inside = src.iter().zip(&tap.mask[lo..hi]).map(|(&v, &m)| f32::from_bits(v.to_bits() & m));
-        std::iter::repeat_n(0.0, lo).chain(inside).chain(std::iter::repeat_n(0.0, n - hi))
+        let (inside, sources) = tap.spans(n);
+        let src = &planes[(c * phases.len() + tap.plane) * n..][..n][sources];
+        let values = src.iter().zip(&tap.mask[inside.clone()]).map(|(&v, &m)| f32::from_bits(v.to_bits() & m));
+        std::iter::repeat_n(0.0, inside.start).chain(values).chain(std::iter::repeat_n(0.0, n - inside.end))
     })
 }
 
@@ -230,9 +232,9 @@ fn col2im_phased(p: &Patches, cols: &[f32], batch: usize) -> Vec<f32> {
     for_each_chunk(&mut planes, phases.len() * n, |c, blocks| {
         for (t, tap) in taps.iter().enumerate() {
             let row = &cols[(c * taps.len() + t) * n..][..n];
-            let (lo, hi) = tap.span(n);
-            let dst = &mut blocks[tap.plane * n..][..n][lo.saturating_add_signed(tap.shift)..][..hi - lo];
-            let sums = dst.iter_mut().zip(row[lo..hi].iter().zip(&tap.mask[lo..hi]));
+            let (inside, sources) = tap.spans(n);
+            let dst = &mut blocks[tap.plane * n..][..n][sources];
+            let sums = dst.iter_mut().zip(row[inside.clone()].iter().zip(&tap.mask[inside]));
             sums.for_each(|(d, (&v, &m))| *d += f32::from_bits(v.to_bits() & m));
         }
     });

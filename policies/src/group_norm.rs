@@ -190,10 +190,10 @@ impl CustomOp3 for GroupNormGrad<'_> {
             let (x, grad, y) = (&x[range.clone()], &grad[range.clone()], &y[range]);
             let (mean, rstd) = self.statistics[index];
             let first = geometry.first_channel(index);
+            // Each channel's (x, grad, y) lines.
+            let lines = || x.chunks_exact(spatial).zip(grad.chunks_exact(spatial).zip(y.chunks_exact(spatial)));
             let (mut sum_g, mut sum_g_xhat) = (0f64, 0f64);
-            let channel_sums = x
-                .chunks_exact(spatial)
-                .zip(grad.chunks_exact(spatial).zip(y.chunks_exact(spatial)))
+            let channel_sums = lines()
                 .enumerate()
                 .map(|(c, (x, (grad, y)))| {
                     let (mut d_weight, mut d_bias) = (0f32, 0f32);
@@ -209,8 +209,7 @@ impl CustomOp3 for GroupNormGrad<'_> {
                 .collect();
             let n = per_group as f64;
             let (mean_g, mean_g_xhat) = ((sum_g / n) as f32, (sum_g_xhat / n) as f32);
-            let lines = x.chunks_exact(spatial).zip(grad.chunks_exact(spatial).zip(y.chunks_exact(spatial)));
-            for (c, (dx, (x, (grad, y)))) in dx.chunks_exact_mut(spatial).zip(lines).enumerate() {
+            for (c, (dx, (x, (grad, y)))) in dx.chunks_exact_mut(spatial).zip(lines()).enumerate() {
                 let w = weight[first + c];
                 for (dx, (&x, (&g, &y))) in dx.iter_mut().zip(x.iter().zip(grad.iter().zip(y))) {
                     let (x_hat, g) = ((x - mean) * rstd, masked(g, y));

@@ -73,6 +73,7 @@ pub(crate) fn collect_rows<I: Iterator<Item = f32>>(rows: usize, len: usize, val
         // Each row is `len` long; `take` here would make `extend` step its chain value by value.
         out.extend(values(r));
     }
+    debug_assert_eq!(out.len(), rows * len, "every row is `len` long");
     out
 }
 
