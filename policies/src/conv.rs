@@ -161,6 +161,26 @@ impl PhaseTap {
 fn to_phases(p: &Patches, x: &[f32], batch: usize, phases: &[usize]) -> Vec<f32> {
     let (ho, wo, s, n) = (p.out.0, p.out.1, p.stride, batch * p.positions());
     let mut planes = vec![0f32; p.channels * phases.len() * n];
+    if s == 2 && phases == [0, 1, 2, 3] {
+        // Every phase of stride 2 (a 3x3 kernel): each input row split into its even and odd
+        // columns in one pass, where a phase at a time reads every row twice in short pieces.
+        for_each_chunk(&mut planes, 4 * n, |c, block| {
+            for (py, rows) in block.chunks_exact_mut(2 * n).enumerate() {
+                let (even, odd) = rows.split_at_mut(n);
+                let lines = even.chunks_exact_mut(wo).zip(odd.chunks_exact_mut(wo));
+                let rows = (0..batch).flat_map(|b| {
+                    let plane = &x[(b * p.channels + c) * p.height * p.width..][..p.height * p.width];
+                    plane.chunks_exact(p.width).skip(py).step_by(2)
+                });
+                for ((even, odd), row) in lines.zip(rows) {
+                    for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(row.chunks_exact(2)) {
+                        (*e, *o) = (pair[0], pair[1]);
+                    }
+                }
+            }
+        });
+        return planes;
+    }
     for_each_chunk(&mut planes, n, |index, block| {
         let (c, phase) = (index / phases.len(), phases[index % phases.len()]);
         let (py, px) = (phase / s, phase % s);
@@ -186,6 +206,17 @@ fn from_phases(p: &Patches, planes: &[f32], batch: usize, phases: &[usize]) -> V
     let mut image = vec![0f32; batch * p.image()];
     for_each_chunk(&mut image, p.height * p.width, |index, plane| {
         let (b, c) = (index / p.channels, index % p.channels);
+        if s == 2 && phases == [0, 1, 2, 3] {
+            // Each image row from its even and odd columns' phase lines in one pass.
+            let line = |phase: usize, i: usize| &planes[(c * 4 + phase) * n + b * ho * wo + i * wo..][..wo];
+            for (y, row) in plane.chunks_exact_mut(p.width).enumerate() {
+                let (even, odd) = (line(y % 2 * 2, y / 2), line(y % 2 * 2 + 1, y / 2));
+                for (pair, (&e, &o)) in row.chunks_exact_mut(2).zip(even.iter().zip(odd)) {
+                    (pair[0], pair[1]) = (e, o);
+                }
+            }
+            return;
+        }
         for (slot, &phase) in phases.iter().enumerate() {
             let src = &planes[(c * phases.len() + slot) * n + b * ho * wo..][..ho * wo];
             if s == 1 {
