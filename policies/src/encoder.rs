@@ -85,8 +85,7 @@ pub fn spatial_softmax(maps: &Tensor) -> Result<Tensor> {
     let (xs, ys) = (grid(w)?, grid(h)?);
     let position: Vec<f32> = (0..h * w).flat_map(|i| [xs[i % w], ys[i / w]]).collect();
     let position = Tensor::from_vec(position, (h * w, 2), maps.device())?;
-    // The differentiable softmax (candle's softmax_last_dim drops gradients).
-    let weights = candle_nn::ops::softmax(&maps.reshape((b * c, h * w))?, D::Minus1)?;
+    let weights = crate::layers::softmax_last_dim(&maps.reshape((b * c, h * w))?)?;
     Ok(weights.matmul(&position)?.reshape((b, 2 * c))?)
 }
 

@@ -1,36 +1,9 @@
 //! Building blocks, each a plain struct built from a `VarBuilder` with one `forward`. Everything
 //! here is differentiable: candle's fused `LayerNorm`/`softmax_last_dim` paths drop gradients
-//! silently, so this module uses explicit ops instead.
+//! silently, so this module uses explicit ops, or custom ops with their own backward, instead.
 
-use candle_core::{D, Module, Result, Tensor};
+use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
-
-/// Layer normalisation over the last dimension, written out so that gradients flow.
-#[derive(Debug, Clone)]
-pub struct LayerNorm {
-    weight: Tensor,
-    bias: Tensor,
-    eps: f64,
-}
-
-impl LayerNorm {
-    pub fn new(dim: usize, vb: VarBuilder) -> Result<Self> {
-        Ok(Self {
-            weight: vb.get_with_hints(dim, "weight", candle_nn::Init::Const(1.0))?,
-            bias: vb.get_with_hints(dim, "bias", candle_nn::Init::Const(0.0))?,
-            eps: 1e-5,
-        })
-    }
-}
-
-impl Module for LayerNorm {
-    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        let mean = xs.mean_keepdim(D::Minus1)?;
-        let centred = xs.broadcast_sub(&mean)?;
-        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
-        centred.broadcast_div(&(var + self.eps)?.sqrt()?)?.broadcast_mul(&self.weight)?.broadcast_add(&self.bias)
-    }
-}
 
 /// Mish, x * tanh(softplus(x)), as in Diffusion Policy's U-Net: one fused op (with its own
 /// backward) instead of nine elementwise ones, since the U-Net applies it after every convolution.
@@ -95,6 +68,77 @@ impl candle_core::CustomOp1 for Elementwise {
     }
 }
 
+/// Softmax over the last dimension as one op with its own backward (candle_nn's is five ops each
+/// way, with broadcast reductions whose per-op cost dominates at the transformer's sizes; candle's
+/// fused `softmax_last_dim` drops gradients). The backward is y * (g - sum(g * y)) per row.
+pub fn softmax_last_dim(xs: &Tensor) -> Result<Tensor> {
+    if xs.dtype() != candle_core::DType::F32 || xs.rank() == 0 {
+        candle_core::bail!(
+            "softmax is implemented for f32 tensors of rank 1 or more, got {:?} {:?}",
+            xs.dtype(),
+            xs.dims()
+        )
+    }
+    xs.contiguous()?.apply_op1(Softmax)
+}
+
+struct Softmax;
+
+impl candle_core::CustomOp1 for Softmax {
+    fn name(&self) -> &'static str {
+        "softmax"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &candle_core::CpuStorage,
+        layout: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let x = crate::kernels::contiguous_f32(storage, layout, "softmax")?;
+        let width = layout.dims().last().copied().unwrap_or(1).max(1);
+        let mut y = Vec::with_capacity(x.len());
+        for row in x.chunks_exact(width) {
+            // Shifted by the row's maximum, so that no exponential overflows.
+            let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let start = y.len();
+            y.extend(row.iter().map(|&v| (v - max).exp()));
+            let sum: f32 = y[start..].iter().sum();
+            y[start..].iter_mut().for_each(|v| *v /= sum);
+        }
+        Ok((candle_core::CpuStorage::F32(y), layout.shape().clone()))
+    }
+
+    fn bwd(&self, _arg: &Tensor, res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(res.apply_op2_no_bwd(&grad_res.contiguous()?, &SoftmaxGrad)?))
+    }
+}
+
+/// The gradient of a softmax from its output y and the output's gradient g: y * (g - sum(g * y)).
+struct SoftmaxGrad;
+
+impl candle_core::CustomOp2 for SoftmaxGrad {
+    fn name(&self) -> &'static str {
+        "softmax-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        ys: &candle_core::CpuStorage,
+        yl: &candle_core::Layout,
+        gs: &candle_core::CpuStorage,
+        gl: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let [y, g] = crate::kernels::contiguous_inputs([(ys, yl), (gs, gl)], "softmax")?;
+        let width = yl.dims().last().copied().unwrap_or(1).max(1);
+        let mut dx = Vec::with_capacity(y.len());
+        for (y, g) in y.chunks_exact(width).zip(g.chunks_exact(width)) {
+            let dot: f32 = y.iter().zip(g).map(|(y, g)| y * g).sum();
+            dx.extend(y.iter().zip(g).map(|(y, g)| y * (g - dot)));
+        }
+        Ok((candle_core::CpuStorage::F32(dx), yl.shape().clone()))
+    }
+}
+
 /// Two linear layers with a GELU between.
 #[derive(Debug, Clone)]
 pub struct Mlp {
@@ -151,7 +195,7 @@ impl Attention {
         let k = split(self.k.forward(keys)?, nk)?;
         let v = split(self.v.forward(keys)?, nk)?;
         let scores = (q.matmul(&k.t()?)? / (hd as f64).sqrt())?;
-        let weights = candle_nn::ops::softmax(&scores, D::Minus1)?;
+        let weights = softmax_last_dim(&scores)?;
         let mixed = weights.matmul(&v)?.transpose(1, 2)?.reshape((b, nq, dim))?;
         self.out.forward(&mixed)
     }
@@ -294,11 +338,12 @@ impl candle_core::CustomOp3 for ResidualReluGrad {
 
 pub use crate::conv::{Conv1d, Conv2d, conv1d_same};
 pub use crate::group_norm::GroupNorm;
+pub use crate::layer_norm::LayerNorm;
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{Device, Var};
+    use candle_core::{D, Device, Var};
 
     #[test]
     fn residual_relu_matches_candles_add_and_relu_in_values_and_gradients() {
@@ -323,6 +368,28 @@ mod tests {
             }
             assert_eq!(values(g_ours.get(&h).expect("grad"))[2], 2.0, "an exact zero sum passes its gradient");
         }
+    }
+
+    #[test]
+    fn fused_softmax_matches_candle_nns_in_values_and_gradients() {
+        let dev = Device::Cpu;
+        for dims in [vec![3, 4, 7], vec![6, 16], vec![5]] {
+            // Large logits too: the shift by the row's maximum keeps them finite.
+            let x = Var::from_tensor(&(Tensor::randn(0f32, 3.0, dims.as_slice(), &dev).expect("x") * 10.0).expect("x"))
+                .expect("var");
+            let ours = softmax_last_dim(x.as_tensor()).expect("ours");
+            let theirs = candle_nn::ops::softmax(x.as_tensor(), D::Minus1).expect("candle");
+            let values = |t: &Tensor| t.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("values");
+            let worst = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+            assert!(values(&ours).iter().all(|v| v.is_finite()), "{dims:?}");
+            assert!(worst(&values(&ours), &values(&theirs)) < 1e-6, "values, {dims:?}");
+            let probe = Tensor::randn(0f32, 1.0, ours.dims(), &dev).expect("probe");
+            let grads = |y: &Tensor| (y * &probe).and_then(|t| t.sum_all()?.backward()).expect("backward");
+            let (g_ours, g_theirs) = (grads(&ours), grads(&theirs));
+            let (a, b) = (g_ours.get(&x).expect("ours"), g_theirs.get(&x).expect("candle's"));
+            assert!(worst(&values(a), &values(b)) < 1e-5, "gradients, {dims:?}");
+        }
+        assert!(softmax_last_dim(&Tensor::new(&[1.0f64], &Device::Cpu).expect("f64")).is_err());
     }
 
     #[test]

@@ -22,6 +22,7 @@ mod error;
 pub mod group_norm;
 pub mod jif;
 mod kernels;
+pub mod layer_norm;
 pub mod layers;
 pub mod losses;
 pub mod optim;
