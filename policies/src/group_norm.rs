@@ -3,7 +3,7 @@
 //! and as many again backward), and every convolution of the encoder and the U-Net is followed by
 //! one: fused, each direction is two passes.
 
-use crate::kernels::{contiguous_inputs, map_chunks, relu_gradient};
+use crate::kernels::{contiguous_inputs, map_chunks, norm_gradients, relu_gradient};
 use candle_core::{CpuStorage, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 use std::sync::OnceLock;
@@ -140,12 +140,7 @@ impl CustomOp3 for GroupNormOp {
         let grad = grad.contiguous()?;
         let backward = GroupNormGrad { groups: self.groups, statistics, weight: weight.to_vec1()?, relu: self.relu };
         let packed = x.apply_op3_no_bwd(&grad, y, &backward)?;
-        let (n, channels) = (x.elem_count(), weight.dim(0)?);
-        Ok((
-            Some(packed.narrow(0, 0, n)?.reshape(x.shape())?),
-            Some(packed.narrow(0, n, channels)?),
-            Some(packed.narrow(0, n + channels, channels)?),
-        ))
+        norm_gradients(&packed, x, weight.dim(0)?)
     }
 }
 

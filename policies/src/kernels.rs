@@ -2,7 +2,7 @@
 //! where it pays (waking the pool costs tens of microseconds, more than a whole small op at
 //! inference, batch 1, so small tensors stay on the calling thread).
 
-use candle_core::{CpuStorage, Layout, Result};
+use candle_core::{CpuStorage, Layout, Result, Tensor};
 use rayon::prelude::*;
 
 /// The f32 values of a contiguous tensor; `op` names the op in the error for any other.
@@ -21,6 +21,21 @@ pub(crate) fn contiguous_inputs<'a, const N: usize>(
         *slice = contiguous_f32(storage, layout, op)?;
     }
     Ok(slices)
+}
+
+/// A norm's gradients, packed by one op as [the input's; the scale's; the shift's] (`params`
+/// values each), as its backward returns them.
+pub(crate) fn norm_gradients(
+    packed: &Tensor,
+    x: &Tensor,
+    params: usize,
+) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    let n = x.elem_count();
+    Ok((
+        Some(packed.narrow(0, 0, n)?.reshape(x.shape())?),
+        Some(packed.narrow(0, n, params)?),
+        Some(packed.narrow(0, n + params, params)?),
+    ))
 }
 
 /// Elements below which an op runs on the calling thread.

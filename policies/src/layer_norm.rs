@@ -3,7 +3,7 @@
 //! per-op cost and its strided reductions (the broadcast scale's and shift's gradients) are the
 //! whole of it: 0.15 ms backward for a [16, 5, 64] tensor, nine of them in a JIF step.
 
-use crate::kernels::contiguous_inputs;
+use crate::kernels::{contiguous_inputs, norm_gradients};
 use candle_core::{CpuStorage, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 use std::sync::OnceLock;
@@ -96,12 +96,7 @@ impl CustomOp3 for LayerNormOp {
             candle_core::bail!("a LayerNorm's backward ran before its forward")
         };
         let packed = x.apply_op3_no_bwd(&grad.contiguous()?, weight, &LayerNormGrad { statistics })?;
-        let (n, features) = (x.elem_count(), weight.dim(0)?);
-        Ok((
-            Some(packed.narrow(0, 0, n)?.reshape(x.shape())?),
-            Some(packed.narrow(0, n, features)?),
-            Some(packed.narrow(0, n + features, features)?),
-        ))
+        norm_gradients(&packed, x, weight.dim(0)?)
     }
 }
 
