@@ -3,7 +3,7 @@
 //! and as many again backward), and every convolution of the encoder and the U-Net is followed by
 //! one: fused, each direction is two passes.
 
-use crate::kernels::{contiguous_inputs, map_chunks, norm_gradients, relu_gradient};
+use crate::kernels::{contiguous_inputs, map_chunks, mean_and_rstd, norm_gradients, relu_gradient};
 use candle_core::{CpuStorage, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 use std::sync::OnceLock;
@@ -47,14 +47,6 @@ impl Module for GroupNorm {
         let op = GroupNormOp { groups: self.groups, eps: self.eps, relu: self.relu, statistics: OnceLock::new() };
         xs.contiguous()?.apply_op3(&self.weight, &self.bias, op)
     }
-}
-
-/// Mean and 1 / std of one group, accumulated in f64.
-fn statistics(x: &[f32], eps: f32) -> (f32, f32) {
-    let n = x.len() as f64;
-    let mean = x.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
-    let var = x.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n;
-    (mean as f32, (1.0 / (var + f64::from(eps)).sqrt()) as f32)
 }
 
 /// The geometry of a [B, C, S...] tensor split into groups of channels.
@@ -110,7 +102,7 @@ impl CustomOp3 for GroupNormOp {
         let per_group = geometry.per_group();
         let statistics = map_chunks(&mut y, per_group, |index, y| {
             let x = &x[index * per_group..][..per_group];
-            let (mean, rstd) = statistics(x, self.eps);
+            let (mean, rstd) = mean_and_rstd(x, self.eps);
             let first = geometry.first_channel(index);
             for (c, (y, x)) in y.chunks_exact_mut(spatial).zip(x.chunks_exact(spatial)).enumerate() {
                 let (scale, shift) = (rstd * weight[first + c], bias[first + c] - mean * rstd * weight[first + c]);

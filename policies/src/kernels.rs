@@ -23,6 +23,14 @@ pub(crate) fn contiguous_inputs<'a, const N: usize>(
     Ok(slices)
 }
 
+/// Mean and 1 / std of the values a norm normalises together (a group, a row), accumulated in f64.
+pub(crate) fn mean_and_rstd(x: &[f32], eps: f32) -> (f32, f32) {
+    let n = x.len() as f64;
+    let mean = x.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
+    let var = x.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n;
+    (mean as f32, (1.0 / (var + f64::from(eps)).sqrt()) as f32)
+}
+
 /// A norm's gradients, packed by one op as [the input's; the scale's; the shift's] (`params`
 /// values each), as its backward returns them.
 pub(crate) fn norm_gradients(

@@ -3,7 +3,7 @@
 //! per-op cost and its strided reductions (the broadcast scale's and shift's gradients) are the
 //! whole of it: 0.15 ms backward for a [16, 5, 64] tensor, nine of them in a JIF step.
 
-use crate::kernels::{contiguous_inputs, norm_gradients};
+use crate::kernels::{contiguous_inputs, mean_and_rstd, norm_gradients};
 use candle_core::{CpuStorage, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 use std::sync::OnceLock;
@@ -41,18 +41,6 @@ impl Module for LayerNorm {
     }
 }
 
-/// Each row's (mean, 1 / std), accumulated in f64.
-fn row_statistics(x: &[f32], features: usize, eps: f32) -> Vec<(f32, f32)> {
-    let n = features as f64;
-    x.chunks_exact(features)
-        .map(|row| {
-            let mean = row.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
-            let var = row.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n;
-            (mean as f32, (1.0 / (var + f64::from(eps)).sqrt()) as f32)
-        })
-        .collect()
-}
-
 struct LayerNormOp {
     eps: f32,
     /// Each row's (mean, 1 / std), from the forward, for the backward.
@@ -74,7 +62,7 @@ impl CustomOp3 for LayerNormOp {
         bl: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let [x, weight, bias] = contiguous_inputs([(xs, xl), (ws, wl), (bs, bl)], "LayerNorm")?;
-        let statistics = row_statistics(x, weight.len(), self.eps);
+        let statistics: Vec<_> = x.chunks_exact(weight.len()).map(|row| mean_and_rstd(row, self.eps)).collect();
         let mut y = Vec::with_capacity(x.len());
         for (row, &(mean, rstd)) in x.chunks_exact(weight.len()).zip(&statistics) {
             y.extend(row.iter().zip(weight.iter().zip(bias)).map(|(&x, (&w, &b))| (x - mean) * rstd * w + b));
