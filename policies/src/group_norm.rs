@@ -3,7 +3,7 @@
 //! and as many again backward), and every convolution of the encoder and the U-Net is followed by
 //! one: fused, each direction is two passes.
 
-use crate::kernels::{contiguous_inputs, map_chunks, mean_and_rstd, norm_gradients, relu_gradient};
+use crate::kernels::{LANES, contiguous_inputs, map_chunks, mean_and_rstd, norm_gradients, relu_gradient};
 use candle_core::{CpuStorage, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 use std::sync::OnceLock;
@@ -180,15 +180,10 @@ impl CustomOp3 for GroupNormGrad<'_> {
             // Each channel's (x, grad, y) lines.
             let lines = || x.chunks_exact(spatial).zip(grad.chunks_exact(spatial).zip(y.chunks_exact(spatial)));
             let (mut sum_g, mut sum_g_xhat) = (0f64, 0f64);
-            let channel_sums = lines()
+            let param_sums = lines()
                 .enumerate()
                 .map(|(c, (x, (grad, y)))| {
-                    let (mut d_weight, mut d_bias) = (0f32, 0f32);
-                    for (&x, (&g, &y)) in x.iter().zip(grad.iter().zip(y)) {
-                        let (x_hat, g) = ((x - mean) * rstd, masked(g, y));
-                        d_weight += g * x_hat;
-                        d_bias += g;
-                    }
+                    let (d_weight, d_bias) = channel_sums(x, grad, y, mean, rstd, masked);
                     sum_g += f64::from(d_bias * weight[first + c]);
                     sum_g_xhat += f64::from(d_weight * weight[first + c]);
                     (d_weight, d_bias)
@@ -203,7 +198,7 @@ impl CustomOp3 for GroupNormGrad<'_> {
                     *dx = rstd * (g * w - mean_g - x_hat * mean_g_xhat);
                 }
             }
-            channel_sums
+            param_sums
         });
         // Summed over the batch in a fixed order, so the result does not depend on the threads.
         let (d_weight, d_bias) = params.split_at_mut(geometry.channels);
@@ -217,6 +212,40 @@ impl CustomOp3 for GroupNormGrad<'_> {
         let len = packed.len();
         Ok((CpuStorage::F32(packed), Shape::from(len)))
     }
+}
+
+/// One channel's sums of g * x_hat and of g (the gradients of its scale and shift), g being the
+/// output gradient through the ReLU's mask if any, in [`LANES`] partial sums added up in f64.
+fn channel_sums(
+    x: &[f32],
+    grad: &[f32],
+    y: &[f32],
+    mean: f32,
+    rstd: f32,
+    masked: impl Fn(f32, f32) -> f32,
+) -> (f32, f32) {
+    let terms = |x: f32, g: f32, y: f32| {
+        let g = masked(g, y);
+        (g * ((x - mean) * rstd), g)
+    };
+    let (mut d_weight, mut d_bias) = ([0f32; LANES], [0f32; LANES]);
+    let (xs, gs, ys) = (x.chunks_exact(LANES), grad.chunks_exact(LANES), y.chunks_exact(LANES));
+    let rest = xs.remainder().iter().zip(gs.remainder().iter().zip(ys.remainder()));
+    for (x, (g, y)) in xs.zip(gs.zip(ys)) {
+        for k in 0..LANES {
+            let (w, b) = terms(x[k], g[k], y[k]);
+            d_weight[k] += w;
+            d_bias[k] += b;
+        }
+    }
+    let total = |lanes: [f32; LANES]| lanes.iter().map(|&v| f64::from(v)).sum::<f64>();
+    let (mut w, mut b) = (total(d_weight), total(d_bias));
+    for (&x, (&g, &y)) in rest {
+        let (dw, db) = terms(x, g, y);
+        w += f64::from(dw);
+        b += f64::from(db);
+    }
+    (w as f32, b as f32)
 }
 
 #[cfg(test)]

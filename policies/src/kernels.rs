@@ -26,9 +26,27 @@ pub(crate) fn contiguous_inputs<'a, const N: usize>(
 /// Mean and 1 / std of the values a norm normalises together (a group, a row), accumulated in f64.
 pub(crate) fn mean_and_rstd(x: &[f32], eps: f32) -> (f32, f32) {
     let n = x.len() as f64;
-    let mean = x.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
-    let var = x.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n;
-    (mean as f32, (1.0 / (var + f64::from(eps)).sqrt()) as f32)
+    let mean = (sum_by_lanes(x, |v| v) / n) as f32;
+    let var = sum_by_lanes(x, |v| (v - mean) * (v - mean)) / n;
+    (mean, (1.0 / (var + f64::from(eps)).sqrt()) as f32)
+}
+
+/// Partial sums a reduction keeps side by side, so that its adds vectorise and none waits on the
+/// one before (one running sum costs an add's latency per value, several times its throughput).
+pub(crate) const LANES: usize = 16;
+
+/// The sum of `f` over `x`: [`LANES`] f32 partial sums over interleaved values, then added up in
+/// f64 with the values left over, in a fixed order.
+pub(crate) fn sum_by_lanes(x: &[f32], f: impl Fn(f32) -> f32) -> f64 {
+    let mut lanes = [0f32; LANES];
+    let mut chunks = x.chunks_exact(LANES);
+    for chunk in &mut chunks {
+        for (lane, &v) in lanes.iter_mut().zip(chunk) {
+            *lane += f(v);
+        }
+    }
+    let rest: f64 = chunks.remainder().iter().map(|&v| f64::from(f(v))).sum();
+    lanes.iter().map(|&l| f64::from(l)).sum::<f64>() + rest
 }
 
 /// A norm's gradients, packed by one op as [the input's; the scale's; the shift's] (`params`
@@ -103,4 +121,30 @@ pub(crate) fn collect_rows<I: Iterator<Item = f32>>(rows: usize, len: usize, val
 /// [`map_chunks`] for its side effects.
 pub(crate) fn for_each_chunk<T: Send>(data: &mut [T], chunk_len: usize, f: impl Fn(usize, &mut [T]) + Sync + Send) {
     map_chunks(data, chunk_len, f);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sums_by_lanes_count_every_value_once_at_every_length() {
+        // Small integers sum exactly in any order, so each length's sum is known.
+        for len in 0..3 * LANES + 5 {
+            let x: Vec<f32> = (1..=len).map(|v| v as f32).collect();
+            let expected = (len * (len + 1) / 2) as f64;
+            assert_eq!(sum_by_lanes(&x, |v| v), expected, "length {len}");
+            assert_eq!(sum_by_lanes(&x, |v| 2.0 * v), 2.0 * expected, "length {len}, f applied");
+        }
+    }
+
+    #[test]
+    fn mean_and_rstd_match_their_definitions() {
+        let x = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0, 16.0, 17.0, 18.0];
+        let (mean, rstd) = mean_and_rstd(&x, 0.0);
+        assert_eq!(mean, 9.5);
+        // The population variance of 1..=18 is (18^2 - 1) / 12.
+        let expected = 1.0 / ((18.0f64 * 18.0 - 1.0) / 12.0).sqrt();
+        assert!((f64::from(rstd) - expected).abs() < 1e-7, "{rstd} against {expected}");
+    }
 }
