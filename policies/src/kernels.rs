@@ -81,22 +81,20 @@ pub(crate) fn map_chunks<T: Send, R: Send>(
     }
 }
 
-/// `f` of every value, in parallel for large inputs.
-pub(crate) fn map_values(input: &[f32], f: impl Fn(f32) -> f32 + Sync + Send) -> Vec<f32> {
-    if input.len() >= PARALLEL_MIN {
-        input.par_iter().map(|&x| f(x)).collect()
-    } else {
-        input.iter().map(|&x| f(x)).collect()
-    }
+/// `f` of every value. On the calling thread at every size: these passes are memory-bound, and
+/// rayon's collect writes value by value where this loop vectorises (in parallel, the JIF step
+/// was about 4% slower on one thread and on two, measured in one process in alternation).
+pub(crate) fn map_values(input: &[f32], f: impl Fn(f32) -> f32) -> Vec<f32> {
+    input.iter().map(|&x| f(x)).collect()
 }
 
-/// `f` of the values at each position of equally long `inputs`, in parallel for large inputs.
-pub(crate) fn map_zip<const N: usize>(inputs: [&[f32]; N], f: impl Fn([f32; N]) -> f32 + Sync + Send) -> Vec<f32> {
+/// `f` of the values at each position of equally long `inputs`, on the calling thread (see
+/// [`map_values`]).
+pub(crate) fn map_zip<const N: usize>(inputs: [&[f32]; N], f: impl Fn([f32; N]) -> f32) -> Vec<f32> {
     let len = inputs.iter().map(|x| x.len()).min().unwrap_or(0);
     // Each input cut to `len`, so that the index checks below fold away.
     let inputs = inputs.map(|x| &x[..len]);
-    let at = |i: usize| f(inputs.map(|x| x[i]));
-    if len >= PARALLEL_MIN { (0..len).into_par_iter().map(at).collect() } else { (0..len).map(at).collect() }
+    (0..len).map(|i| f(inputs.map(|x| x[i]))).collect()
 }
 
 /// The gradient `g` through a ReLU whose output was `y`: zero where the output is zero (candle's

@@ -56,7 +56,6 @@ impl candle_core::CustomOp1 for Elementwise {
         layout: &candle_core::Layout,
     ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
         let input = crate::kernels::contiguous_f32(storage, layout, self.name)?;
-        // Large activations (training batches) are split over rayon's threads; small ones stay put.
         let values = crate::kernels::map_values(input, self.value);
         Ok((candle_core::CpuStorage::F32(values), layout.shape().clone()))
     }
@@ -348,7 +347,7 @@ mod tests {
     #[test]
     fn residual_relu_matches_candles_add_and_relu_in_values_and_gradients() {
         // Sums below, above and exactly at zero (candle's relu passes the gradient at zero), on
-        // one tensor long enough for the parallel path and one short.
+        // a tensor longer than a vectorised loop's chunks and one shorter.
         for len in [6, 1 << 16] {
             let pattern = [-2.0f32, -0.5, 0.0, 0.5, 1.0, 3.0];
             let h: Vec<f32> = (0..len).map(|i| pattern[i % 6] * (1.0 + (i / 6) as f32 * 1e-3)).collect();
