@@ -16,7 +16,8 @@ xla="--xla_cpu_multi_thread_eigen=$([ "$threads" = 1 ] && echo false || echo tru
 runs="$(mktemp)"
 trap 'rm -f "$runs"' EXIT
 for round in $(seq "$rounds"); do
-    RAYON_NUM_THREADS="$threads" taskset -c "$cores" "$bench" | sed "s/^/$round candle /" >>"$runs"
+    # One candle thread, as every harness command runs (see harness/src/main.rs).
+    CANDLE_NUM_THREADS=1 RAYON_NUM_THREADS="$threads" taskset -c "$cores" "$bench" | sed "s/^/$round candle /" >>"$runs"
     XLA_FLAGS="$xla" taskset -c "$cores" python3 scripts/bench_jax.py | sed "s/^/$round jax /" >>"$runs"
 done
 echo "threads: $threads (cores $cores), rounds: $rounds"

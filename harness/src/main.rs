@@ -7,7 +7,7 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> std::process::ExitCode {
     let args: Vec<std::ffi::OsString> = std::env::args_os().collect();
-    if args.get(1).is_some_and(|command| command == "sweep") && std::env::var_os(CANDLE_THREADS).is_none() {
+    if args.len() > 1 && std::env::var_os(CANDLE_THREADS).is_none() {
         one_candle_thread(&args);
     }
     // The command runs on one of rayon's threads: candle's gemm and the learning kernels split
@@ -34,10 +34,12 @@ const CANDLE_THREADS: &str = "CANDLE_NUM_THREADS";
 
 /// Starts this command again with one candle thread, in place of this process (same pid, same
 /// terminal). candle runs large elementwise ops on a global pool of its own, with one spinning
-/// thread per extra core and one caller served at a time. A sweep already runs one artifact per
-/// core, so its workers would queue on that pool while its thread takes their cores: two policies
-/// side by side trained at half the speed of one alone. candle reads the variable once, when the
-/// pool starts, and the environment of a running process cannot be changed safely.
+/// thread per extra core and one caller served at a time, beside rayon's pool where gemm and the
+/// learning kernels already split their work. A sweep runs one artifact per core, so its workers
+/// would queue on that pool while its thread takes their cores (two policies side by side trained
+/// at half the speed of one alone); a JIF step on two threads runs its two encoders side by side
+/// and was 12% faster without it. candle reads the variable once, when the pool starts, and the
+/// environment of a running process cannot be changed safely.
 fn one_candle_thread(args: &[std::ffi::OsString]) {
     #[cfg(unix)]
     {

@@ -9,7 +9,8 @@
 //! - `jif_step`: one JIF pre-training step of the small ViTacT on 32 x 32 images, batch 16 (its
 //!   parameter count is printed as a comment line; the JAX twin prints its own).
 //!
-//! The measures run on one of rayon's threads, as the harness runs its commands.
+//! The measures run on one of rayon's threads, as the harness runs its commands; run them with
+//! `CANDLE_NUM_THREADS=1`, as every harness command restarts itself (scripts/bench_learning.sh does).
 //!
 //! `cargo bench -p policies --bench learning [NAME...]` runs the measures whose names contain a
 //! NAME (all of them without one), e.g. `cnn` for a profile of the CNN step alone.
