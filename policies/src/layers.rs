@@ -347,7 +347,7 @@ mod tests {
     #[test]
     fn residual_relu_matches_candles_add_and_relu_in_values_and_gradients() {
         // Sums below, above and exactly at zero (candle's relu passes the gradient at zero), on
-        // a tensor longer than a vectorised loop's chunks and one shorter.
+        // a short tensor and a long one.
         for len in [6, 1 << 16] {
             let pattern = [-2.0f32, -0.5, 0.0, 0.5, 1.0, 3.0];
             let h: Vec<f32> = (0..len).map(|i| pattern[i % 6] * (1.0 + (i / 6) as f32 * 1e-3)).collect();
