@@ -10,6 +10,7 @@ fn main() -> std::process::ExitCode {
     if args.len() > 1 && std::env::var_os(CANDLE_THREADS).is_none() {
         one_candle_thread(&args);
     }
+    policies::tune_matrix_products();
     // The command runs on one of rayon's threads: candle's gemm and the learning kernels split
     // large ops over rayon's pool, and from outside the pool every split is a hand-off to a worker
     // and a wake-up back, where a worker runs its own share (a JIF step on two threads: 7% faster).

@@ -136,6 +136,8 @@ fn jif_step(dev: &Device) -> policies::Result<()> {
 fn main() -> policies::Result<()> {
     // cargo passes `--bench`; every other argument selects measures.
     let names: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
+    // The harness's settings, so that the timings are the ones training sees.
+    policies::tune_matrix_products();
     let wanted = |measure: &str| names.is_empty() || names.iter().any(|n| measure.contains(n.as_str()));
     // On one of rayon's threads, as the harness runs its commands (see its `main`).
     rayon::scope(|_| run(&wanted))

@@ -818,6 +818,32 @@ mod tests {
     }
 
     #[test]
+    fn packing_the_products_operands_changes_no_value() {
+        let dev = Device::Cpu;
+        // 16 and 32 output channels: the products gemm leaves unpacked by default.
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (8, 8, 16, 16), &dev).expect("x")).expect("var");
+        let weights = [(16, 8), (32, 16)]
+            .map(|(o, c)| Var::from_tensor(&Tensor::randn(0f32, 0.3, (o, c, 3, 3), &dev).expect("w")).expect("var"));
+        let run = || {
+            let hidden = conv2d_relu(x.as_tensor(), weights[0].as_tensor(), 1, (1, 1)).expect("first");
+            let y = conv2d(&hidden, weights[1].as_tensor(), 2, (1, 1)).expect("second");
+            let grads = y.sqr().and_then(|s| s.sum_all()).and_then(|l| l.backward()).expect("bwd");
+            let grads = [&x, &weights[0], &weights[1]].map(|v| grads.get(v).expect("grad").clone());
+            [y, grads[0].clone(), grads[1].clone(), grads[2].clone()]
+                .map(|t| t.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("values"))
+        };
+        let default = gemm::get_lhs_packing_threshold_single_thread();
+        let unpacked = run();
+        crate::tune_matrix_products();
+        assert_eq!(gemm::get_lhs_packing_threshold_single_thread(), 0, "packing is not always on");
+        let packed = run();
+        gemm::set_lhs_packing_threshold_single_thread(default);
+        for (a, b) in unpacked.iter().zip(&packed) {
+            assert!(a.iter().zip(b).all(|(a, b)| a.to_bits() == b.to_bits()));
+        }
+    }
+
+    #[test]
     fn conv1d_matches_a_hand_computed_example() {
         let vb = candle_nn::VarBuilder::zeros(candle_core::DType::F32, &Device::Cpu);
         let mut conv = conv1d_same(1, 1, 3, vb).expect("conv");

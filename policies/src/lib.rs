@@ -39,3 +39,14 @@ pub use error::PolicyError;
 
 /// Results of this crate.
 pub type Result<T> = std::result::Result<T, PolicyError>;
+
+/// Settings of the matrix products under candle (gemm's, global to the process): call once at
+/// start, as the harness and the learning bench do. gemm multiplies a product's left operand in
+/// place, without packing it, when the other side is at most 48 columns wide; here that is the
+/// convolutions with 16 and 32 output channels, whose patch rows it then reads a whole batch
+/// apart. Packing always: a JIF step on one thread 0.97 of the time (one process, both settings
+/// alternated step by step, 7 x 30 pairs), no change on two; the same results bit for bit, since
+/// packing moves the values and leaves every sum as it was.
+pub fn tune_matrix_products() {
+    gemm::set_lhs_packing_threshold_single_thread(0);
+}
