@@ -1,10 +1,14 @@
 #!/usr/bin/env python3
 """The peer side of `cargo bench -p policies --bench learning`: the same networks in JAX on the
-CPU, jitted, with AdamW written out (no optax). Prints `name ms` lines like the Rust bench.
+CPU, jitted, with AdamW written out (no optax). Prints `name ms` lines like the Rust bench; with
+`--serve`, sets every measure up and warms it, prints `ready`, then answers each line `NAME RUNS`
+on standard input with `NAME MS` (the median of RUNS calls), as the Rust bench does with
+LEARNING_BENCH_SERVE=1.
 
 Needs `pip install jax`. Run through scripts/bench_learning.sh, which pins both sides to the same
-threads.
+threads and asks them in turn.
 """
+import sys
 import time
 
 import jax
@@ -23,6 +27,28 @@ def median_ms(f, warmup, runs):
         jax.block_until_ready(f())
         samples.append((time.perf_counter() - start) * 1000.0)
     return sorted(samples)[runs // 2]
+
+
+SERVE = "--serve" in sys.argv
+measures = {}
+
+
+def measure(name, f, warmup, runs):
+    """Prints the median of `runs` calls of `f` after `warmup`; with --serve, warms `f` up and
+    keeps it for the requests instead."""
+    if SERVE:
+        for _ in range(warmup):
+            jax.block_until_ready(f())
+        measures[name] = f
+    else:
+        print(f"{name} {median_ms(f, warmup, runs):.2f}")
+
+
+def serve():
+    print("ready", flush=True)
+    for line in sys.stdin:
+        name, runs = line.split()
+        print(f"{name} {median_ms(measures[name], 0, int(runs)):.2f}", flush=True)
 
 
 def normal(*shape, std=1.0):
@@ -307,7 +333,7 @@ def bench_jif():
         holder[0], holder[1], holder[2] = jif_step(holder[0], holder[1], holder[2], key, rate)
         return holder[1]["out"]["b"]
 
-    print(f"jif_step {median_ms(run_jif, 1, 5):.2f}")
+    measure("jif_step", run_jif, 1, 5)
     print(f"# jif parameters {sum(x.size for x in jax.tree.leaves(student))}")
 
 
@@ -328,7 +354,7 @@ def main():
         holder[0], holder[1] = cnn_step(holder[0], holder[1], x, y)
         return holder[0]["head_b"]
 
-    print(f"cnn_step {median_ms(run_cnn, 2, 7):.2f}")
+    measure("cnn_step", run_cnn, 2, 7)
 
     cond_dim = 2 * 69 + 2
     up = unet_params(5, cond_dim)
@@ -357,7 +383,7 @@ def main():
         uholder[0], uholder[1] = policy_step(uholder[0], uholder[1], key)
         return uholder[0]["final_b"]
 
-    print(f"policy_step {median_ms(run_policy, 2, 9):.2f}")
+    measure("policy_step", run_policy, 2, 9)
 
     timesteps = list(range(90, -1, -10))
 
@@ -372,8 +398,10 @@ def main():
         return x
 
     noise, cond = normal(1, 8, 5), obs[:1]
-    print(f"ddim10_chunk {median_ms(lambda: ddim(uholder[0], noise, cond), 3, 21):.2f}")
+    measure("ddim10_chunk", lambda: ddim(uholder[0], noise, cond), 3, 21)
     bench_jif()
+    if SERVE:
+        serve()
 
 
 if __name__ == "__main__":

@@ -14,6 +14,11 @@
 //!
 //! `cargo bench -p policies --bench learning [NAME...]` runs the measures whose names contain a
 //! NAME (all of them without one), e.g. `cnn` for a profile of the CNN step alone.
+//!
+//! With `LEARNING_BENCH_SERVE=1` it sets every measure up once, runs its warm-up calls, prints
+//! `ready`, then answers each line `NAME RUNS` on standard input with `NAME MS`, the median of
+//! RUNS calls. scripts/bench_learning.sh keeps it and the JAX twin running side by side this way
+//! and asks them in turn, so that the two sides of every ratio are timed seconds apart.
 
 use candle_core::{D, Device, Module, Tensor};
 use policies::conv::Conv2d;
@@ -29,19 +34,39 @@ use std::time::Instant;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-/// Median milliseconds of `runs` calls after `warmup` calls.
-fn time(warmup: usize, runs: usize, mut f: impl FnMut() -> policies::Result<()>) -> policies::Result<f64> {
-    for _ in 0..warmup {
-        f()?;
+/// One measure: its name, its warm-up and timed calls when run once, and the call itself.
+struct Measure {
+    name: &'static str,
+    warmup: usize,
+    runs: usize,
+    call: Box<dyn FnMut() -> policies::Result<()>>,
+}
+
+impl Measure {
+    fn new(
+        name: &'static str,
+        (warmup, runs): (usize, usize),
+        call: impl FnMut() -> policies::Result<()> + 'static,
+    ) -> Self {
+        Self { name, warmup, runs, call: Box::new(call) }
     }
-    let mut samples = Vec::with_capacity(runs);
-    for _ in 0..runs {
-        let start = Instant::now();
-        f()?;
-        samples.push(start.elapsed().as_secs_f64() * 1000.0);
+
+    fn warm_up(&mut self) -> policies::Result<()> {
+        (0..self.warmup).try_for_each(|_| (self.call)())
     }
-    samples.sort_by(f64::total_cmp);
-    Ok(samples[runs / 2])
+
+    /// Median milliseconds of `runs` calls.
+    fn median_ms(&mut self, runs: usize) -> policies::Result<f64> {
+        let runs = runs.max(1);
+        let mut samples = Vec::with_capacity(runs);
+        for _ in 0..runs {
+            let start = Instant::now();
+            (self.call)()?;
+            samples.push(start.elapsed().as_secs_f64() * 1000.0);
+        }
+        samples.sort_by(f64::total_cmp);
+        Ok(samples[runs / 2])
+    }
 }
 
 struct Cnn {
@@ -69,45 +94,47 @@ impl Cnn {
     }
 }
 
-fn cnn_step(dev: &Device) -> policies::Result<()> {
+fn cnn_step(dev: &Device) -> policies::Result<Measure> {
     let mut rng = Rng::new(0);
     let params = Params::new(0, dev);
     let cnn = Cnn::new(params.var_builder())?;
     let mut optimizer = AdamW::new(params.clone(), AdamWConfig { lr: 1e-3, ..Default::default() });
     let images = rng.uniform_tensor((64, 3, 64, 64), 0.0, 1.0, dev)?;
     let targets = rng.normal_tensor((64, 10), 0.0, 1.0, dev)?;
-    let ms = time(2, 7, || {
+    Ok(Measure::new("cnn_step", (2, 7), move || {
         let loss = (cnn.forward(&images)? - &targets)?.sqr()?.mean_all()?;
         optimizer.step(&loss.backward()?)?;
         Ok(())
-    })?;
-    println!("cnn_step {ms:.2}");
-    Ok(())
+    }))
 }
 
-/// The policy's training step and its DDIM latency (one network for both).
-fn policy_step_and_ddim(dev: &Device, ddim: bool) -> policies::Result<()> {
+/// The small diffusion policy, its optimizer and a batch of 64 observations and action chunks.
+fn policy(dev: &Device) -> policies::Result<(DiffusionPolicy, AdamW, Tensor, Tensor, Rng)> {
     let mut rng = Rng::new(1);
     let policy = DiffusionPolicy::new(PolicyConfig::small(69, 5), 0, dev)?;
-    let mut optimizer = AdamW::new(policy.params.clone(), AdamWConfig::default());
+    let optimizer = AdamW::new(policy.params.clone(), AdamWConfig::default());
     let obs = rng.normal_tensor((64, 2, 69), 0.0, 1.0, dev)?;
     let actions = rng.uniform_tensor((64, 8, 5), -1.0, 1.0, dev)?;
+    Ok((policy, optimizer, obs, actions, rng))
+}
+
+fn policy_step(dev: &Device) -> policies::Result<Measure> {
+    let (policy, mut optimizer, obs, actions, mut rng) = policy(dev)?;
     let tasks = vec![0; 64];
-    let ms = time(2, 9, || {
+    Ok(Measure::new("policy_step", (2, 9), move || {
         let loss = policy.loss(&policy.condition(&obs, &tasks)?, &actions, &mut rng)?;
         optimizer.step(&loss.backward()?)?;
         Ok(())
-    })?;
-    println!("policy_step {ms:.2}");
-    if ddim {
-        let cond = policy.condition(&obs.narrow(0, 0, 1)?, &[0])?;
-        let ms = time(3, 21, || policy.sample(&cond, None, &mut rng).map(|_| ()))?;
-        println!("ddim10_chunk {ms:.2}");
-    }
-    Ok(())
+    }))
 }
 
-fn jif_step(dev: &Device) -> policies::Result<()> {
+fn ddim10_chunk(dev: &Device) -> policies::Result<Measure> {
+    let (policy, _, obs, _, mut rng) = policy(dev)?;
+    let cond = policy.condition(&obs.narrow(0, 0, 1)?, &[0])?;
+    Ok(Measure::new("ddim10_chunk", (3, 21), move || policy.sample(&cond, None, &mut rng).map(|_| ())))
+}
+
+fn jif_step(dev: &Device) -> policies::Result<Measure> {
     let mut rng = Rng::new(2);
     let config = JifConfig { encoder: EncoderConfig::small(), ..JifConfig::default() };
     let jif = Jif::new(config.clone(), 0, dev)?;
@@ -119,40 +146,71 @@ fn jif_step(dev: &Device) -> policies::Result<()> {
         })
     };
     let (now, later) = (input()?, input()?);
+    // The JAX twin prints the same count: the networks match in size.
+    let count: usize = jif.student_params.tensors()?.values().map(|t| t.elem_count()).sum();
+    println!("# jif parameters {count}");
     let mut step_rng = Rng::new(3);
-    let ms = time(1, 5, || {
+    Ok(Measure::new("jif_step", (1, 5), move || {
         let loss = jif.student.loss(&config, &jif.teacher, &now, &later, &mut step_rng)?.total;
         optimizer.step(&loss.backward()?)?;
         jif.update_teacher(optimizer.step_count(), 1000)?;
         Ok(())
-    })?;
-    println!("jif_step {ms:.2}");
-    // The JAX twin prints the same count: the networks match in size.
-    let count: usize = jif.student_params.tensors()?.values().map(|t| t.elem_count()).sum();
-    println!("# jif parameters {count}");
-    Ok(())
+    }))
 }
 
-fn main() -> policies::Result<()> {
+/// Sets a measure up: its models, optimizer and inputs, moved into its call.
+type Build = fn(&Device) -> policies::Result<Measure>;
+
+/// A bench's failure: a measure's, or a bad request in serve mode.
+type BenchResult = Result<(), Box<dyn std::error::Error + Send + Sync>>;
+
+fn main() -> BenchResult {
     // cargo passes `--bench`; every other argument selects measures.
     let names: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
     // The harness's settings, so that the timings are the ones training sees.
     policies::tune_matrix_products();
     let wanted = |measure: &str| names.is_empty() || names.iter().any(|n| measure.contains(n.as_str()));
+    let serve = std::env::var_os("LEARNING_BENCH_SERVE").is_some_and(|v| v == "1");
     // On one of rayon's threads, as the harness runs its commands (see its `main`).
-    rayon::scope(|_| run(&wanted))
+    rayon::scope(|_| run(&wanted, serve))
 }
 
-fn run(wanted: &(impl Fn(&str) -> bool + Sync)) -> policies::Result<()> {
+fn run(wanted: &(impl Fn(&str) -> bool + Sync), serve: bool) -> BenchResult {
     let dev = Device::Cpu;
-    if wanted("cnn_step") {
-        cnn_step(&dev)?;
+    let builders: [(&str, Build); 4] =
+        [("cnn_step", cnn_step), ("policy_step", policy_step), ("ddim10_chunk", ddim10_chunk), ("jif_step", jif_step)];
+    let mut measures = Vec::new();
+    for (name, build) in builders.into_iter().filter(|(name, _)| wanted(name)) {
+        let mut measure = build(&dev)?;
+        measure.warm_up()?;
+        if serve {
+            measures.push(measure);
+        } else {
+            // Timed now and dropped, so that each measure runs alone.
+            let runs = measure.runs;
+            println!("{name} {:.2}", measure.median_ms(runs)?);
+        }
     }
-    if wanted("policy_step") || wanted("ddim10_chunk") {
-        policy_step_and_ddim(&dev, wanted("ddim10_chunk"))?;
-    }
-    if wanted("jif_step") {
-        jif_step(&dev)?;
+    if serve { serve_requests(&mut measures) } else { Ok(()) }
+}
+
+/// Answers `NAME RUNS` lines until standard input ends (see the module's documentation).
+fn serve_requests(measures: &mut [Measure]) -> BenchResult {
+    use std::io::{BufRead, Write};
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "ready")?;
+    out.flush()?;
+    for line in std::io::stdin().lock().lines() {
+        let line = line?;
+        let mut words = line.split_whitespace();
+        let (Some(name), Some(runs)) = (words.next(), words.next().and_then(|r| r.parse().ok())) else {
+            return Err(format!("bench request {line:?} is not `NAME RUNS`").into());
+        };
+        let Some(measure) = measures.iter_mut().find(|m| m.name == name) else {
+            return Err(format!("no measure {name} was set up").into());
+        };
+        writeln!(out, "{name} {:.2}", measure.median_ms(runs)?)?;
+        out.flush()?;
     }
     Ok(())
 }
