@@ -18,9 +18,13 @@ import numpy as np
 rng = np.random.default_rng(0)
 
 
-def median_ms(f, warmup, runs):
+def warm_up(f, warmup):
     for _ in range(warmup):
         jax.block_until_ready(f())
+
+
+def median_ms(f, warmup, runs):
+    warm_up(f, warmup)
     samples = []
     for _ in range(runs):
         start = time.perf_counter()
@@ -37,8 +41,7 @@ def measure(name, f, warmup, runs):
     """Prints the median of `runs` calls of `f` after `warmup`; with --serve, warms `f` up and
     keeps it for the requests instead."""
     if SERVE:
-        for _ in range(warmup):
-            jax.block_until_ready(f())
+        warm_up(f, warmup)
         measures[name] = f
     else:
         print(f"{name} {median_ms(f, warmup, runs):.2f}")
