@@ -7,8 +7,9 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> std::process::ExitCode {
     let args: Vec<std::ffi::OsString> = std::env::args_os().collect();
-    if args.len() > 1 && std::env::var_os(CANDLE_THREADS).is_none() {
-        one_candle_thread(&args);
+    let missing = missing_thread_settings();
+    if args.len() > 1 && !missing.is_empty() {
+        restart_with(&args, &missing);
     }
     policies::tune_matrix_products();
     // The command runs on one of rayon's threads: candle's gemm and the learning kernels split
@@ -33,23 +34,48 @@ fn main() -> std::process::ExitCode {
 /// candle's variable for the size of its own thread pool.
 const CANDLE_THREADS: &str = "CANDLE_NUM_THREADS";
 
-/// Starts this command again with one candle thread, in place of this process (same pid, same
-/// terminal). candle runs large elementwise ops on a global pool of its own, with one spinning
-/// thread per extra core and one caller served at a time, beside rayon's pool where gemm and the
-/// learning kernels already split their work. A sweep runs one artifact per core, so its workers
-/// would queue on that pool while its thread takes their cores (two policies side by side trained
-/// at half the speed of one alone); a JIF step on two threads runs its two encoders side by side
-/// and was 12% faster without it. candle reads the variable once, when the pool starts, and the
-/// environment of a running process cannot be changed safely.
-fn one_candle_thread(args: &[std::ffi::OsString]) {
+/// rayon's variable for the size of its pool, which candle also reads.
+const RAYON_THREADS: &str = "RAYON_NUM_THREADS";
+
+/// The thread settings this process lacks, with the values it runs under:
+/// - One candle thread. candle runs large elementwise ops on a global pool of its own, with one
+///   spinning thread per extra core and one caller served at a time, beside rayon's pool where
+///   gemm and the learning kernels already split their work. A sweep runs one artifact per core,
+///   so its workers would queue on that pool while its thread takes their cores (two policies
+///   side by side trained at half the speed of one alone); a JIF step on two threads runs its two
+///   encoders side by side and was 12% faster without it.
+/// - rayon's thread count, spelled out as rayon would choose it. candle reads the variable before
+///   every matrix product and, where it is unset, counts the physical cores in /proc/cpuinfo
+///   each time: tens of microseconds a product, which made the encoder's forward and backward of
+///   96 images 64.5 ms instead of 59.3 (its transformer alone 7.5 instead of 5.1).
+///
+/// Both are read when first needed, and the environment of a running process cannot be changed
+/// safely, hence the restart.
+fn missing_thread_settings() -> Vec<(&'static str, String)> {
+    let mut missing = Vec::new();
+    if std::env::var_os(CANDLE_THREADS).is_none() {
+        missing.push((CANDLE_THREADS, "1".to_string()));
+    }
+    if std::env::var_os(RAYON_THREADS).is_none() {
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        missing.push((RAYON_THREADS, threads.to_string()));
+    }
+    missing
+}
+
+/// Starts this command again with `settings` in its environment, in place of this process (same
+/// pid, same terminal).
+fn restart_with(args: &[std::ffi::OsString], settings: &[(&str, String)]) {
     #[cfg(unix)]
     {
         use std::os::unix::process::CommandExt;
         let Ok(program) = std::env::current_exe() else { return };
-        // `exec` returns only when the new image could not start; the sweep then runs here.
-        let error = std::process::Command::new(program).args(&args[1..]).env(CANDLE_THREADS, "1").exec();
-        eprintln!("warning: could not restart with {CANDLE_THREADS}=1 ({error}); candle may share its pool");
+        let mut command = std::process::Command::new(program);
+        command.args(&args[1..]).envs(settings.iter().map(|(name, value)| (name, value)));
+        // `exec` returns only when the new image could not start; the command then runs here.
+        let error = command.exec();
+        eprintln!("warning: could not restart with {settings:?} ({error}); training may run slower");
     }
     #[cfg(not(unix))]
-    let _ = args;
+    let _ = (args, settings);
 }

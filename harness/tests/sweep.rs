@@ -13,6 +13,7 @@ fn sweep(out: &Path, cache: &Path, extra: &[&str]) -> Command {
         .arg(cache)
         .args(extra)
         .env_remove("CANDLE_NUM_THREADS")
+        .env_remove("RAYON_NUM_THREADS")
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped());
     cmd
@@ -61,8 +62,11 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     assert!(summary.contains("dp_jif,1,peg,peg,2,"), "{summary}");
     let report = read(&straight.join("report.md"));
     assert!(report.contains("68.8%") && report.contains("## Wall time per stage"), "{report}");
-    // The sweep restarts itself with one candle thread: its workers must not share candle's pool.
-    assert!(report.contains("each on one thread (CANDLE_NUM_THREADS=1)"), "{report}");
+    // The sweep restarts itself with one candle thread (its workers must not share candle's pool)
+    // and rayon's thread count spelled out (else candle counts the cores before every product).
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let settings = format!("each on one thread (CANDLE_NUM_THREADS=1, RAYON_NUM_THREADS={threads})");
+    assert!(report.contains(&settings), "{report}");
     let svg = read(&straight.join("success_vs_demos.svg"));
     assert!(svg.contains("DP + JIF") && svg.contains("robot demos"), "the legend and axis are text in the SVG");
     assert!(svg.contains("DP (state, oracle)"), "the oracle's curve is drawn");

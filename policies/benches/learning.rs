@@ -169,6 +169,12 @@ fn main() -> BenchResult {
     let names: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
     // The harness's settings, so that the timings are the ones training sees.
     policies::tune_matrix_products();
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // The harness restarts itself to set it (see its `main`); scripts/bench_learning.sh sets it.
+        eprintln!(
+            "# RAYON_NUM_THREADS is unset: candle counts the cores before every matrix product, as it never does in the harness"
+        );
+    }
     let wanted = |measure: &str| names.is_empty() || names.iter().any(|n| measure.contains(n.as_str()));
     let serve = std::env::var_os("LEARNING_BENCH_SERVE").is_some_and(|v| v == "1");
     // On one of rayon's threads, as the harness runs its commands (see its `main`).

@@ -594,14 +594,15 @@ impl Conv1d {
         let weight = vb.get_with_hints((output, input, kernel), "weight", candle_nn::init::DEFAULT_KAIMING_NORMAL)?;
         let bound = 1.0 / ((input * kernel) as f64).sqrt();
         let bias = vb.get_with_hints(output, "bias", candle_nn::Init::Uniform { lo: -bound, up: bound })?;
-        Ok(Self { weight: weight.unsqueeze(2)?, bias: bias.reshape((1, output, 1))?, padding, stride })
+        Ok(Self { weight: weight.unsqueeze(2)?, bias, padding, stride })
     }
 }
 
 impl Module for Conv1d {
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
         let out = conv2d(&xs.unsqueeze(2)?, &self.weight, self.stride, (0, self.padding))?.squeeze(2)?;
-        out.broadcast_add(&self.bias)
+        let length = out.dim(2)?;
+        crate::linear::add_bias(&out, &self.bias, length)
     }
 }
 

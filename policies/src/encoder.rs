@@ -3,9 +3,10 @@
 //! query tokens attend to the view and tactile tokens; the queries become the latent state x_t.
 
 use crate::group_norm::GroupNorm;
-use crate::layers::{Conv2d, DecoderLayer, LayerNorm, ResidualBlock2d, conv1d_same, groups_for};
+use crate::layers::{Conv2d, DecoderLayer, LayerNorm, Linear, ResidualBlock2d, conv1d_same, groups_for, linear};
+use crate::linear::add_bias;
 use crate::{PolicyError, Result};
-use candle_core::{D, Module, Tensor};
+use candle_core::{D, DType, Module, Tensor};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
@@ -96,7 +97,7 @@ pub struct Cnn {
     blocks: Vec<ResidualBlock2d>,
     /// The 1x1 convolution to keypoint maps, for spatial softmax pooling.
     keypoints: Option<Conv2d>,
-    proj: candle_nn::Linear,
+    proj: Linear,
 }
 
 impl Cnn {
@@ -122,7 +123,7 @@ impl Cnn {
                 (Some(Conv2d::new(input, keypoints, 1, 1, 0, vb.pp("keypoints"))?), 2 * keypoints)
             }
         };
-        let proj = candle_nn::linear(pooled, out_dim, vb.pp("proj"))?;
+        let proj = linear(pooled, out_dim, vb.pp("proj"))?;
         Ok(Self { stem, stem_norm, blocks, keypoints, proj })
     }
 
@@ -232,7 +233,7 @@ pub struct EncoderInput {
 pub struct TactileEncoder {
     conv1: crate::layers::Conv1d,
     conv2: crate::layers::Conv1d,
-    proj: candle_nn::Linear,
+    proj: Linear,
 }
 
 impl TactileEncoder {
@@ -241,7 +242,7 @@ impl TactileEncoder {
         Ok(Self {
             conv1: conv1d_same(1, c1, 3, vb.pp("conv1"))?,
             conv2: conv1d_same(c1, c2, 3, vb.pp("conv2"))?,
-            proj: candle_nn::linear(c2, config.token_dim, vb.pp("proj"))?,
+            proj: linear(c2, config.token_dim, vb.pp("proj"))?,
         })
     }
 
@@ -265,7 +266,7 @@ pub struct ViTacT {
     queries: Tensor,
     layers: Vec<DecoderLayer>,
     norm: LayerNorm,
-    out: candle_nn::Linear,
+    out: Linear,
 }
 
 impl ViTacT {
@@ -285,7 +286,7 @@ impl ViTacT {
                 .map(|i| DecoderLayer::new(config.token_dim, config.heads, vb.pp(format!("layer{i}"))))
                 .collect::<candle_core::Result<_>>()?,
             norm: LayerNorm::new(config.token_dim, vb.pp("norm"))?,
-            out: candle_nn::linear(config.queries * config.token_dim, config.latent_dim, vb.pp("out"))?,
+            out: linear(config.queries * config.token_dim, config.latent_dim, vb.pp("out"))?,
             config: config.clone(),
             cnns,
             tactile,
@@ -343,8 +344,12 @@ impl ViTacT {
             }
             (None, _) => view_tokens,
         };
-        let context = tokens.broadcast_add(&self.source_embedding.unsqueeze(0)?)?;
-        let mut queries = self.queries.unsqueeze(0)?.repeat((b, 1, 1))?;
+        // Every sample's tokens plus the source embeddings, and every sample's copy of the
+        // queries, as biases over the batch: their gradients sum over it row by row (candle's
+        // broadcast and repeat take those sums as a strided reduction and as a node per sample).
+        let context = add_bias(&tokens, &self.source_embedding.flatten_all()?, 1)?;
+        let zeros = Tensor::zeros((b, self.config.queries, self.config.token_dim), DType::F32, self.queries.device())?;
+        let mut queries = add_bias(&zeros, &self.queries.flatten_all()?, 1)?;
         for layer in &self.layers {
             queries = layer.forward(&queries, &context)?;
         }

@@ -67,6 +67,99 @@ impl candle_core::CustomOp1 for Elementwise {
     }
 }
 
+/// GELU, x * Phi(x) in its exact (erf) form, as one op each way: candle's `gelu_erf` computes libm's
+/// erf value by value and its backward is thirteen tensor ops. Here erf and exp are branch-free
+/// polynomials that vectorise, each within 4e-7 of the exact value.
+pub fn gelu(xs: &Tensor) -> Result<Tensor> {
+    if xs.dtype() != candle_core::DType::F32 {
+        candle_core::bail!("gelu is implemented for f32 tensors, got {:?}", xs.dtype())
+    }
+    xs.contiguous()?.apply_op1(Gelu)
+}
+
+/// erf as XLA's CPU backend computes it (Eigen's rational approximation in x^2), within 4e-7, and
+/// exactly +-1 beyond |x| = 3.92, where erf rounds to 1 in f32 (so that GELU is exactly zero far
+/// below zero, as candle's).
+fn erf(x: f32) -> f32 {
+    let saturated = x.abs() > 3.92;
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let numerator = [2.770_681_4e-8, -2.101_024e-6, -5.692_506_4e-5, -7.349_906_3e-4, -2.954_6e-3, -1.609_603_3e-2]
+        .iter()
+        .fold(-2.726_142e-10, |p, &c| p * x2 + c);
+    let denominator =
+        [-2.133_740_6e-4, -1.682_827e-3, -7.373_329e-3, -1.426_474e-2].iter().fold(-1.456_607_2e-5, |q, &c| q * x2 + c);
+    if saturated { x.signum() } else { x * numerator / denominator }
+}
+
+/// e^x for x <= 88 (Cephes' expf: e^x = 2^n e^r with |r| <= ln 2 / 2 and a degree-6 polynomial for
+/// e^r), within 2 ulp; below -87 it is 2^-126 times e^r, near zero as e^x is.
+fn exp(x: f32) -> f32 {
+    // Adding 1.5 * 2^23 rounds to an integer, kept in the low bits of the sum's mantissa.
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 88.0);
+    let shifted = x * std::f32::consts::LOG2_E + ROUND;
+    let n = shifted - ROUND;
+    let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
+    let p = [1.398_199_9e-3, 8.333_452e-3, 4.166_579_6e-2, 1.666_666_5e-1, 5e-1]
+        .iter()
+        .fold(1.987_569_1e-4, |p, &c| p * r + c);
+    let power = (shifted.to_bits().wrapping_sub(ROUND.to_bits()) as i32 + 127) as u32;
+    (p * r * r + r + 1.0) * f32::from_bits(power << 23)
+}
+
+fn gelu_value(x: f32) -> f32 {
+    0.5 * x * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2))
+}
+
+/// d gelu / dx = Phi(x) + x phi(x), phi the standard normal density.
+fn gelu_slope(x: f32) -> f32 {
+    const FRAC_1_SQRT_2PI: f32 = 0.398_942_3;
+    0.5 * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2)) + x * FRAC_1_SQRT_2PI * exp(-0.5 * x * x)
+}
+
+struct Gelu;
+
+impl candle_core::CustomOp1 for Gelu {
+    fn name(&self) -> &'static str {
+        "gelu"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &candle_core::CpuStorage,
+        layout: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let input = crate::kernels::contiguous_f32(storage, layout, "gelu")?;
+        Ok((candle_core::CpuStorage::F32(crate::kernels::map_values(input, gelu_value)), layout.shape().clone()))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad_res.contiguous()?.apply_op2_no_bwd(arg, &GeluGrad)?))
+    }
+}
+
+/// The incoming gradient times GELU's slope at the input.
+struct GeluGrad;
+
+impl candle_core::CustomOp2 for GeluGrad {
+    fn name(&self) -> &'static str {
+        "gelu-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        gs: &candle_core::CpuStorage,
+        gl: &candle_core::Layout,
+        xs: &candle_core::CpuStorage,
+        xl: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let [g, x] = crate::kernels::contiguous_inputs([(gs, gl), (xs, xl)], "gelu")?;
+        let values = crate::kernels::map_zip([g, x], |[g, x]| g * gelu_slope(x));
+        Ok((candle_core::CpuStorage::F32(values), gl.shape().clone()))
+    }
+}
+
 /// Softmax over the last dimension as one op with its own backward (candle_nn's is five ops each
 /// way, with broadcast reductions whose per-op cost dominates at the transformer's sizes; candle's
 /// fused `softmax_last_dim` drops gradients). The backward is y * (g - sum(g * y)) per row.
@@ -141,62 +234,19 @@ impl candle_core::CustomOp2 for SoftmaxGrad {
 /// Two linear layers with a GELU between.
 #[derive(Debug, Clone)]
 pub struct Mlp {
-    fc1: candle_nn::Linear,
-    fc2: candle_nn::Linear,
+    fc1: Linear,
+    fc2: Linear,
 }
 
 impl Mlp {
     pub fn new(input: usize, hidden: usize, output: usize, vb: VarBuilder) -> Result<Self> {
-        Ok(Self {
-            fc1: candle_nn::linear(input, hidden, vb.pp("fc1"))?,
-            fc2: candle_nn::linear(hidden, output, vb.pp("fc2"))?,
-        })
+        Ok(Self { fc1: linear(input, hidden, vb.pp("fc1"))?, fc2: linear(hidden, output, vb.pp("fc2"))? })
     }
 }
 
 impl Module for Mlp {
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        self.fc2.forward(&self.fc1.forward(xs)?.gelu_erf()?)
-    }
-}
-
-/// Multi-head attention of `queries` [B, Q, dim] over `keys` [B, K, dim].
-#[derive(Debug, Clone)]
-pub struct Attention {
-    q: candle_nn::Linear,
-    k: candle_nn::Linear,
-    v: candle_nn::Linear,
-    out: candle_nn::Linear,
-    heads: usize,
-}
-
-impl Attention {
-    pub fn new(dim: usize, heads: usize, vb: VarBuilder) -> Result<Self> {
-        if heads == 0 || !dim.is_multiple_of(heads) {
-            candle_core::bail!("attention width {dim} is not divisible into {heads} heads")
-        }
-        Ok(Self {
-            q: candle_nn::linear(dim, dim, vb.pp("q"))?,
-            // No key bias: softmax is invariant to it, so it could never learn.
-            k: candle_nn::linear_no_bias(dim, dim, vb.pp("k"))?,
-            v: candle_nn::linear(dim, dim, vb.pp("v"))?,
-            out: candle_nn::linear(dim, dim, vb.pp("out"))?,
-            heads,
-        })
-    }
-
-    pub fn forward(&self, queries: &Tensor, keys: &Tensor) -> Result<Tensor> {
-        let (b, nq, dim) = queries.dims3()?;
-        let nk = keys.dim(1)?;
-        let hd = dim / self.heads;
-        let split = |x: Tensor, n: usize| x.reshape((b, n, self.heads, hd))?.transpose(1, 2)?.contiguous();
-        let q = split(self.q.forward(queries)?, nq)?;
-        let k = split(self.k.forward(keys)?, nk)?;
-        let v = split(self.v.forward(keys)?, nk)?;
-        let scores = (q.matmul(&k.t()?)? / (hd as f64).sqrt())?;
-        let weights = softmax_last_dim(&scores)?;
-        let mixed = weights.matmul(&v)?.transpose(1, 2)?.reshape((b, nq, dim))?;
-        self.out.forward(&mixed)
+        self.fc2.forward(&gelu(&self.fc1.forward(xs)?)?)
     }
 }
 
@@ -335,9 +385,11 @@ impl candle_core::CustomOp3 for ResidualReluGrad {
     }
 }
 
+pub use crate::attention::Attention;
 pub use crate::conv::{Conv1d, Conv2d, conv1d_same};
 pub use crate::group_norm::GroupNorm;
 pub use crate::layer_norm::LayerNorm;
+pub use crate::linear::{Linear, linear, linear_no_bias};
 
 #[cfg(test)]
 mod tests {
@@ -389,6 +441,55 @@ mod tests {
             assert!(worst(&values(a), &values(b)) < 1e-5, "gradients, {dims:?}");
         }
         assert!(softmax_last_dim(&Tensor::new(&[1.0f64], &Device::Cpu).expect("f64")).is_err());
+    }
+
+    #[test]
+    fn the_polynomial_exp_is_within_two_ulp_of_the_exact_value() {
+        for i in -8700..=8800 {
+            let x = i as f32 * 0.01;
+            let (got, want) = (f64::from(exp(x)), f64::from(x).exp());
+            // 2 ulp of a value in [2^e, 2^(e + 1)) is at most 2^(e - 22) <= want * 2^-22.
+            assert!((got - want).abs() <= want * 2f64.powi(-22), "exp({x}) = {got}, want {want}");
+        }
+    }
+
+    #[test]
+    fn gelu_and_its_gradient_match_the_exact_erf_form() {
+        // erf in f64: its Taylor series near zero, the continued fraction of erfc beyond.
+        let erf = |x: f64| {
+            if x.abs() > 2.5 {
+                let z = x.abs();
+                let fraction = (1..80).rev().fold(z, |k, n| z + n as f64 / 2.0 / k);
+                return x.signum() * (1.0 - (-z * z).exp() / std::f64::consts::PI.sqrt() / fraction);
+            }
+            let (mut term, mut sum) = (x, x);
+            for n in 1..200 {
+                term *= -x * x / n as f64;
+                sum += term / (2 * n + 1) as f64;
+            }
+            sum * 2.0 / std::f64::consts::PI.sqrt()
+        };
+        let values: Vec<f32> = (-400..=400).map(|i| i as f32 * 0.025).chain([-30.0, -9.5, 12.0, 40.0]).collect();
+        let x = Var::new(values.as_slice(), &Device::Cpu).expect("x");
+        let y = gelu(x.as_tensor()).expect("gelu");
+        let grad = y.sum_all().and_then(|s| s.backward()).expect("backward");
+        let slopes = grad.get(&x).expect("gradient").to_vec1::<f32>().expect("slopes");
+        for ((&v, &got), &slope) in values.iter().zip(&y.to_vec1::<f32>().expect("y")).zip(&slopes) {
+            let v64 = f64::from(v);
+            let phi = 0.5 * (1.0 + erf(v64 / std::f64::consts::SQRT_2));
+            let density = (-0.5 * v64 * v64).exp() / (2.0 * std::f64::consts::PI).sqrt();
+            let tolerance = 1e-6 * v64.abs().max(1.0);
+            assert!((f64::from(got) - v64 * phi).abs() < tolerance, "gelu({v}) = {got}, want {}", v64 * phi);
+            let want = phi + v64 * density;
+            assert!((f64::from(slope) - want).abs() < 1e-6, "gelu'({v}) = {slope}, want {want}");
+        }
+        // And candle's own gelu_erf to the same precision.
+        let theirs = x.as_tensor().gelu_erf().and_then(|t| t.to_vec1::<f32>()).expect("candle");
+        let ours = y.to_vec1::<f32>().expect("y");
+        for ((v, a), b) in values.iter().zip(&ours).zip(&theirs) {
+            assert!((a - b).abs() <= 1e-6 * a.abs().max(1.0), "gelu({v}): ours {a}, candle's {b}");
+        }
+        assert!(gelu(&Tensor::new(&[1.0f64], &Device::Cpu).expect("f64")).is_err());
     }
 
     #[test]

@@ -14,6 +14,7 @@
 //!
 //! Tensors are f32 and channel-first; batch is always the first dimension.
 
+pub mod attention;
 pub mod checkpoint;
 pub mod conv;
 pub mod diffusion;
@@ -24,6 +25,7 @@ pub mod jif;
 mod kernels;
 pub mod layer_norm;
 pub mod layers;
+pub mod linear;
 pub mod losses;
 pub mod optim;
 pub mod params;

@@ -1,7 +1,7 @@
 //! The 1D conditional U-Net of Diffusion Policy (Chi et al.): residual Conv1d blocks over the
 //! action horizon, FiLM-conditioned on the diffusion step and the observation features.
 
-use crate::layers::{Conv1d, GroupNorm, groups_for, mish};
+use crate::layers::{Conv1d, GroupNorm, Linear, groups_for, linear, mish};
 use crate::{PolicyError, Result};
 use candle_core::{D, Module, Tensor};
 use candle_nn::VarBuilder;
@@ -68,7 +68,7 @@ impl ConvBlock {
 struct ResidualBlock {
     block1: ConvBlock,
     block2: ConvBlock,
-    film: candle_nn::Linear,
+    film: Linear,
     skip: Option<Conv1d>,
     channels: usize,
 }
@@ -79,7 +79,7 @@ impl ResidualBlock {
         Ok(Self {
             block1: ConvBlock::new(input, output, kernel, vb.pp("block1"))?,
             block2: ConvBlock::new(output, output, kernel, vb.pp("block2"))?,
-            film: candle_nn::linear(cond, 2 * output, vb.pp("film"))?,
+            film: linear(cond, 2 * output, vb.pp("film"))?,
             skip,
             channels: output,
         })
@@ -112,8 +112,8 @@ struct Level {
 #[derive(Debug, Clone)]
 pub struct ConditionalUnet1d {
     config: UnetConfig,
-    step_mlp1: candle_nn::Linear,
-    step_mlp2: candle_nn::Linear,
+    step_mlp1: Linear,
+    step_mlp2: Linear,
     down: Vec<Level>,
     mid: [ResidualBlock; 2],
     up: Vec<Level>,
@@ -173,8 +173,8 @@ impl ConditionalUnet1d {
         let first = dims[1];
         Ok(Self {
             config: config.clone(),
-            step_mlp1: candle_nn::linear(s, 4 * s, vb.pp("step_mlp1"))?,
-            step_mlp2: candle_nn::linear(4 * s, s, vb.pp("step_mlp2"))?,
+            step_mlp1: linear(s, 4 * s, vb.pp("step_mlp1"))?,
+            step_mlp2: linear(4 * s, s, vb.pp("step_mlp2"))?,
             down,
             mid,
             up,

@@ -242,13 +242,14 @@ fn report_md(
         "JIF bench {} (candle 0.11.1, MuJoCo 3.17.0). {} cells, {} trials each; evaluation seeds are \
          `episode_seed(eval, {}, object, trial)`, disjoint from demo and training seeds; every row of \
          trials.csv records its seed. {} artifacts or trials at a time, each on one thread \
-         (CANDLE_NUM_THREADS={}).\n",
+         (CANDLE_NUM_THREADS={}, RAYON_NUM_THREADS={}).\n",
         env!("CARGO_PKG_VERSION"),
         cells.len(),
         config.trials,
         config.seed,
         config.threads,
-        std::env::var("CANDLE_NUM_THREADS").unwrap_or_else(|_| "unset".into())
+        std::env::var("CANDLE_NUM_THREADS").unwrap_or_else(|_| "unset".into()),
+        std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into())
     );
     if !missing.is_empty() {
         let _ = writeln!(md, "**Missing cells** ({}): {}\n", missing.len(), missing.join(", "));
