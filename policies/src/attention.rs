@@ -5,6 +5,7 @@
 //! costs more than its arithmetic. Here the heads are read in place from the projections.
 
 use crate::kernels::contiguous_inputs;
+use crate::layers::softmax_in_place;
 use crate::linear::{Linear, linear, linear_no_bias};
 use candle_core::{CpuStorage, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
@@ -115,7 +116,7 @@ impl CustomOp3 for Attend {
         vs: &CpuStorage,
         vl: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let s = self.shape;
+        let (s, scale) = (self.shape, self.shape.scale());
         let [q, k, v] = contiguous_inputs([(qs, ql), (ks, kl), (vs, vl)], "attention")?;
         let mut weights = vec![0f32; s.batch * s.heads * s.queries * s.tokens];
         let mut out = vec![0f32; q.len()];
@@ -124,14 +125,8 @@ impl CustomOp3 for Attend {
                 let w = &mut weights[s.weights(b, h)];
                 for (i, row) in w.chunks_exact_mut(s.tokens).enumerate() {
                     let query = s.head(q, s.queries, b, i, h);
-                    row.iter_mut()
-                        .enumerate()
-                        .for_each(|(j, r)| *r = dot(query, s.head(k, s.tokens, b, j, h)) * s.scale());
-                    // Shifted by the row's maximum, so that no exponential overflows.
-                    let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                    row.iter_mut().for_each(|r| *r = (*r - max).exp());
-                    let sum: f32 = row.iter().sum();
-                    row.iter_mut().for_each(|r| *r /= sum);
+                    row.iter_mut().enumerate().for_each(|(j, r)| *r = dot(query, s.head(k, s.tokens, b, j, h)) * scale);
+                    softmax_in_place(row);
                     let at = (b * s.queries + i) * s.dim + h * s.width();
                     let target = &mut out[at..at + s.width()];
                     for (j, &weight) in row.iter().enumerate() {
@@ -181,7 +176,7 @@ impl candle_core::CustomOp2 for AttendGrad<'_> {
     }
 
     fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, gs: &CpuStorage, gl: &Layout) -> Result<(CpuStorage, Shape)> {
-        let s = self.shape;
+        let (s, scale) = (self.shape, self.shape.scale());
         let [inputs, g] = contiguous_inputs([(xs, xl), (gs, gl)], "attention")?;
         let (nq, nk) = (s.batch * s.queries * s.dim, s.batch * s.tokens * s.dim);
         let (q, rest) = inputs.split_at(nq);
@@ -204,7 +199,7 @@ impl candle_core::CustomOp2 for AttendGrad<'_> {
                     let query = s.head(q, s.queries, b, i, h);
                     let at_q = (b * s.queries + i) * s.dim + h * s.width();
                     for (j, (&weight, &d)) in row.iter().zip(&scores_grad).enumerate() {
-                        let score_grad = weight * (d - mean) * s.scale();
+                        let score_grad = weight * (d - mean) * scale;
                         add_scaled(&mut dq[at_q..at_q + s.width()], score_grad, s.head(k, s.tokens, b, j, h));
                         let at_k = (b * s.tokens + j) * s.dim + h * s.width();
                         add_scaled(&mut dk[at_k..at_k + s.width()], score_grad, query);

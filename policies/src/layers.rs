@@ -176,6 +176,15 @@ pub fn softmax_last_dim(xs: &Tensor) -> Result<Tensor> {
 
 struct Softmax;
 
+/// A row of logits replaced by its softmax, shifted by the row's maximum so that no exponential
+/// overflows (also the attention op's).
+pub(crate) fn softmax_in_place(row: &mut [f32]) {
+    let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    row.iter_mut().for_each(|v| *v = (*v - max).exp());
+    let sum: f32 = row.iter().sum();
+    row.iter_mut().for_each(|v| *v /= sum);
+}
+
 impl candle_core::CustomOp1 for Softmax {
     fn name(&self) -> &'static str {
         "softmax"
@@ -188,15 +197,8 @@ impl candle_core::CustomOp1 for Softmax {
     ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
         let x = crate::kernels::contiguous_f32(storage, layout, "softmax")?;
         let width = layout.dims().last().copied().unwrap_or(1).max(1);
-        let mut y = Vec::with_capacity(x.len());
-        for row in x.chunks_exact(width) {
-            // Shifted by the row's maximum, so that no exponential overflows.
-            let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            let start = y.len();
-            y.extend(row.iter().map(|&v| (v - max).exp()));
-            let sum: f32 = y[start..].iter().sum();
-            y[start..].iter_mut().for_each(|v| *v /= sum);
-        }
+        let mut y = x.to_vec();
+        y.chunks_exact_mut(width).for_each(softmax_in_place);
         Ok((candle_core::CpuStorage::F32(y), layout.shape().clone()))
     }
 

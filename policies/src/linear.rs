@@ -53,7 +53,7 @@ impl Module for Linear {
 /// inner index: a linear layer's bias with `inner` 1, a 1D convolution's with `inner` its length.
 pub fn add_bias(xs: &Tensor, bias: &Tensor, inner: usize) -> Result<Tensor> {
     let channels = bias.elem_count();
-    if bias.rank() != 1 || inner == 0 || !xs.elem_count().is_multiple_of(channels * inner) {
+    if bias.rank() != 1 || channels == 0 || inner == 0 || !xs.elem_count().is_multiple_of(channels * inner) {
         candle_core::bail!("a bias of {:?} does not fit {:?} with {inner} values a channel", bias.dims(), xs.dims());
     }
     xs.contiguous()?.apply_op2(&bias.contiguous()?, AddBias { inner })
@@ -168,5 +168,7 @@ mod tests {
         let g = grads.get(bias.as_tensor()).expect("bias gradient").to_vec1::<f32>().expect("g");
         assert_eq!(g, [1.0 + 2.0 + 3.0 + 7.0 + 8.0 + 9.0, 4.0 + 5.0 + 6.0 + 10.0 + 11.0 + 12.0]);
         assert!(add_bias(&x, bias.as_tensor(), 4).is_err(), "12 values are not whole blocks of 2 x 4");
+        let empty = Tensor::zeros(0, candle_core::DType::F32, &dev).expect("empty");
+        assert!(add_bias(&Tensor::zeros(0, candle_core::DType::F32, &dev).expect("x"), &empty, 1).is_err());
     }
 }
