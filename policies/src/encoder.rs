@@ -129,7 +129,8 @@ impl Cnn {
 
     /// Images [B, 3, H, W] in [0, 1] to features [B, out_dim].
     pub fn forward(&self, images: &Tensor) -> Result<Tensor> {
-        let mut x = self.stem_norm.forward(&self.stem.forward(&((images - 0.5)? * 2.0)?)?)?;
+        // To [-1, 1] in one pass: 2x - 1 rounds as (x - 0.5) * 2 does, to the same values on [0, 1].
+        let mut x = self.stem_norm.forward(&self.stem.forward(&images.affine(2.0, -1.0)?)?)?;
         for block in &self.blocks {
             x = block.forward(&x)?;
         }
