@@ -8,10 +8,12 @@
 //! mask in the pass that puts the gradient back: the elementwise passes around a convolution are
 //! what dominated its time. A convolution is one op of the graph, with the patches inside it.
 
-use crate::kernels::{collect_rows, contiguous_f32, contiguous_inputs, for_each_chunk, relu_gradient};
+use crate::direct::Geometry;
+use crate::kernels::{collect_rows, contiguous_f32, contiguous_inputs, for_each_chunk, map_zip, relu_gradient};
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
+use std::borrow::Cow;
 use std::ops::Range;
 use std::sync::OnceLock;
 
@@ -128,6 +130,11 @@ impl Patches {
             })
             .collect();
         (phases, taps)
+    }
+
+    /// A 3x3 kernel at stride 1 with padding 1, the geometry of [`crate::direct`].
+    fn same_3x3(&self) -> bool {
+        (self.kh, self.kw, self.stride, self.pad) == (3, 3, 1, (1, 1))
     }
 
     /// A 1x1 kernel without padding: its one patch row per channel is its phase plane itself.
@@ -394,6 +401,9 @@ fn few_columns_product(
 struct Convolution {
     patches: Patches,
     relu: bool,
+    /// Whether a backward can follow (the input or the kernel takes a gradient): only then are
+    /// the patches kept.
+    trained: bool,
     /// The forward's patch matrix [C*kh*kw, B*Ho*Wo].
     columns: OnceLock<CpuStorage>,
 }
@@ -407,6 +417,14 @@ impl CustomOp2 for Convolution {
         let p = &self.patches;
         let x = contiguous_f32(xs, xl, "the convolution")?;
         let (batch, out, positions) = (x.len() / p.image(), wl.dims()[0], p.positions());
+        let shape = Shape::from((batch, out, p.out.0, p.out.1));
+        // Without a backward, no patches: the direct forward where it applies. With one, the
+        // patches are needed for the kernel's gradient anyway, and their product is as fast.
+        if !self.trained
+            && let Some(y) = self.direct(x, contiguous_f32(ws, wl, "the convolution")?, batch, out)
+        {
+            return Ok((CpuStorage::F32(y), shape));
+        }
         let columns = CpuStorage::F32(im2col(p, x));
         // [O, rows] x [rows, B*Ho*Wo]: one product for the whole batch.
         let n = batch * positions;
@@ -425,13 +443,15 @@ impl CustomOp2 for Convolution {
             src.iter().map(move |&v| if relu { v.max(0.0) } else { v })
         });
         // An op runs its forward once: a second `set` cannot happen, and would keep equal patches.
-        let _ = self.columns.set(columns);
-        Ok((CpuStorage::F32(y), Shape::from((batch, out, p.out.0, p.out.1))))
+        if self.trained {
+            let _ = self.columns.set(columns);
+        }
+        Ok((CpuStorage::F32(y), shape))
     }
 
     fn bwd(&self, x: &Tensor, weight: &Tensor, y: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let Some(columns) = self.columns.get() else {
-            candle_core::bail!("a convolution's backward ran before its forward")
+            candle_core::bail!("a convolution's backward ran before its forward, or for inputs that took no gradient")
         };
         // No input gradient for inputs nothing trains (the images of a first layer).
         let input = x.track_op();
@@ -441,6 +461,18 @@ impl CustomOp2 for Convolution {
         let grad_x = if input { Some(packed.narrow(0, 0, input_len)?.reshape(x.shape())?) } else { None };
         let grad_weight = packed.narrow(0, input_len, weight.elem_count())?.reshape(weight.shape())?;
         Ok((grad_x, Some(grad_weight)))
+    }
+}
+
+impl Convolution {
+    /// The output of a 3x3 "same" convolution by [`crate::direct`], where it applies.
+    fn direct(&self, x: &[f32], weight: &[f32], batch: usize, out: usize) -> Option<Vec<f32>> {
+        let p = &self.patches;
+        let geometry = Geometry { batch, channels: p.channels, height: p.height, width: p.width, out };
+        if !p.same_3x3() {
+            return None;
+        }
+        crate::direct::conv3x3(x, weight, geometry, self.relu)
     }
 }
 
@@ -468,7 +500,7 @@ impl CustomOp3 for ConvolutionGrad<'_> {
         wl: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let p = &self.patches;
-        let [g, y, _] = contiguous_inputs([(gs, gl), (ys, yl), (ws, wl)], "the convolution")?;
+        let [g, y, w] = contiguous_inputs([(gs, gl), (ys, yl), (ws, wl)], "the convolution")?;
         let &[batch, out, ..] = gl.dims() else { candle_core::bail!("a convolution gradient is 4D") };
         let (rows, n) = (p.rows(), batch * p.positions());
         let grad = CpuStorage::F32(output_grad_to_columns(g, y, self.relu, [batch, out, p.positions()]));
@@ -480,6 +512,9 @@ impl CustomOp3 for ConvolutionGrad<'_> {
         let input_grad = || -> Result<Vec<f32>> {
             if !self.input {
                 return Ok(Vec::new());
+            }
+            if let Some(grad_x) = self.direct_input_grad(g, y, w, batch) {
+                return Ok(grad_x);
             }
             // [rows, O] x [O, N]: the patches' gradient, summed back into the images.
             let weight_t = Layout::contiguous_with_offset((out, rows), wl.start_offset()).transpose(0, 1)?;
@@ -496,6 +531,31 @@ impl CustomOp3 for ConvolutionGrad<'_> {
         }
         let len = packed.len();
         Ok((CpuStorage::F32(packed), Shape::from(len)))
+    }
+}
+
+impl ConvolutionGrad<'_> {
+    /// A 3x3 "same" convolution's input gradient is itself one, of the output's gradient (through
+    /// the ReLU's mask) with the kernel turned around and its channels swapped: by the direct
+    /// kernel where it applies, which writes no patch gradient to sum back.
+    fn direct_input_grad(&self, g: &[f32], y: &[f32], weight: &[f32], batch: usize) -> Option<Vec<f32>> {
+        let p = &self.patches;
+        let (channels, out) = (p.channels, weight.len() / p.rows());
+        let geometry = Geometry { batch, channels: out, height: p.height, width: p.width, out: channels };
+        if !p.same_3x3() || !crate::direct::applies(geometry) {
+            return None;
+        }
+        let grad: Cow<[f32]> =
+            if self.relu { Cow::Owned(map_zip([g, y], |[g, y]| relu_gradient(g, y))) } else { Cow::Borrowed(g) };
+        // turned[c][o][t] = weight[o][c][8 - t]: the kernel rotated half a turn, [C, O, 3, 3].
+        let mut turned = vec![0f32; weight.len()];
+        for (o, kernel) in weight.chunks_exact(channels * 9).enumerate() {
+            for (c, taps) in kernel.chunks_exact(9).enumerate() {
+                let dst = &mut turned[(c * out + o) * 9..][..9];
+                dst.iter_mut().zip(taps.iter().rev()).for_each(|(d, &v)| *d = v);
+            }
+        }
+        crate::direct::conv3x3(&grad, &turned, geometry, false)
     }
 }
 
@@ -523,7 +583,9 @@ fn convolve(x: &Tensor, weight: &Tensor, stride: usize, pad: (usize, usize), rel
         candle_core::bail!("the convolution is implemented for f32 tensors");
     }
     let patches = Patches::new([channels, height, width], (kh, kw), stride, pad)?;
-    x.contiguous()?.apply_op2(&weight.contiguous()?, Convolution { patches, relu, columns: OnceLock::new() })
+    let trained = x.track_op() || weight.track_op();
+    let op = Convolution { patches, relu, trained, columns: OnceLock::new() };
+    x.contiguous()?.apply_op2(&weight.contiguous()?, op)
 }
 
 /// `x` [B, C, H, W] convolved with `weight` [O, C, kh, kw]: [B, O, Ho, Wo]. No dilation, no groups.
@@ -673,6 +735,35 @@ mod tests {
                     let (a, b) = (g_ours.get(var).expect("grad"), g_theirs.get(var).expect("grad"));
                     assert!(max_diff(a, b) < 1e-3, "gradient, {case}");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn direct_products_give_candles_values_and_gradients() {
+        let dev = Device::Cpu;
+        // 3x3 "same" convolutions with 32 and 64 channels: the direct kernel computes the output
+        // where nothing takes a gradient, and the input gradient of the trained ones.
+        for (c, o, size, relu) in [(32, 32, 8, false), (32, 32, 8, true), (64, 32, 4, true), (32, 64, 4, false)] {
+            let case = format!("{c}->{o} at {size}, relu {relu}");
+            let conv =
+                |x: &Tensor, w: &Tensor| if relu { conv2d_relu(x, w, 1, (1, 1)) } else { conv2d(x, w, 1, (1, 1)) };
+            let x = Tensor::randn(0f32, 1.0, (3, c, size, size), &dev).expect("x");
+            let w = Tensor::randn(0f32, 0.1, (o, c, 3, 3), &dev).expect("w");
+            let theirs = x.conv2d(&w, 1, 1, 1, 1).expect("candle");
+            let theirs = if relu { theirs.relu().expect("relu") } else { theirs };
+            assert!(max_diff(&conv(&x, &w).expect("forward"), &theirs) < 1e-4, "forward, {case}");
+            let (xv, wv) = (Var::from_tensor(&x).expect("var"), Var::from_tensor(&w).expect("var"));
+            let (x, w) = (Var::from_tensor(&x).expect("var"), Var::from_tensor(&w).expect("var"));
+            let ours = conv(xv.as_tensor(), wv.as_tensor()).expect("ours");
+            let theirs = x.as_tensor().conv2d(w.as_tensor(), 1, 1, 1, 1).expect("candle");
+            let theirs = if relu { theirs.relu().expect("relu") } else { theirs };
+            let probe = Tensor::randn(0f32, 1.0, ours.dims(), &dev).expect("probe");
+            let g_ours = (ours * &probe).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+            let g_theirs = (theirs * &probe).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+            for (mine, candles) in [(&xv, &x), (&wv, &w)] {
+                let (a, b) = (g_ours.get(mine).expect("grad"), g_theirs.get(candles).expect("grad"));
+                assert!(max_diff(a, b) < 1e-3, "gradient, {case}");
             }
         }
     }

@@ -158,8 +158,12 @@ impl Jif {
         let student_params = Params::new(seed, device);
         let student = JifModel::new(&config, student_params.var_builder())?;
         let teacher_params = Params::new(seed, device);
-        let teacher = ViTacT::new(&config.encoder, teacher_params.var_builder().pp("encoder"))?;
+        // Creates the teacher's variables.
+        ViTacT::new(&config.encoder, teacher_params.var_builder().pp("encoder"))?;
         teacher_params.load_tensors(&student_params.tensors_with_prefix("encoder.")?)?;
+        // Its module reads them in place as plain tensors: the target takes no gradient, so its
+        // forward records no graph and its convolutions keep no patches for a backward.
+        let teacher = ViTacT::new(&config.encoder, teacher_params.read_only()?.pp("encoder"))?;
         Ok(Self { config, student_params, teacher_params, student, teacher })
     }
 
@@ -167,5 +171,51 @@ impl Jif {
     /// variables are the student's `encoder.*`, so the EMA pairs them by name.
     pub fn update_teacher(&self, step: u64, total: u64) -> Result<()> {
         self.teacher_params.ema_update(&self.student_params, self.config.ema_rate(step, total))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    fn values(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("values")
+    }
+
+    #[test]
+    fn the_teacher_records_no_graph_and_follows_its_variables() -> Result<()> {
+        let dev = Device::Cpu;
+        let config = JifConfig::default();
+        let jif = Jif::new(config.clone(), 0, &dev)?;
+        let mut rng = Rng::new(1);
+        let input = EncoderInput {
+            images: rng.uniform_tensor((2, 3, 3, 32, 32), 0.0, 1.0, &dev)?,
+            tactile: Some(rng.normal_tensor((2, 2, 16), 0.0, 1.0, &dev)?),
+        };
+        let before = jif.teacher.forward(&input)?;
+        assert!(!before.track_op(), "the teacher's forward recorded a graph");
+        // Move the student, then the teacher halfway towards it.
+        let moved: std::collections::BTreeMap<String, Tensor> = jif
+            .student_params
+            .tensors()?
+            .into_iter()
+            .map(|(name, t)| Ok((name, (t + 0.05)?)))
+            .collect::<candle_core::Result<_>>()?;
+        jif.student_params.load_tensors(&moved)?;
+        jif.teacher_params.ema_update(&jif.student_params, 0.5)?;
+        let after = jif.teacher.forward(&input)?;
+        assert_ne!(values(&before), values(&after), "the teacher did not follow its variables");
+        // The values of a module on the variables themselves, up to rounding: its convolutions,
+        // which could take a gradient, keep patches and take their product instead of the
+        // direct kernel.
+        let on_vars = ViTacT::new(&config.encoder, jif.teacher_params.var_builder().pp("encoder"))?;
+        let worst = values(&after)
+            .iter()
+            .zip(values(&on_vars.forward(&input)?))
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(worst < 1e-4, "the teacher's module is off the variables' by {worst}");
+        Ok(())
     }
 }

@@ -18,6 +18,7 @@ pub mod attention;
 pub mod checkpoint;
 pub mod conv;
 pub mod diffusion;
+mod direct;
 pub mod encoder;
 mod error;
 pub mod group_norm;

@@ -52,6 +52,14 @@ impl Params {
         Ok(self.lock()?.iter().map(|(k, v)| (k.clone(), v.clone())).collect())
     }
 
+    /// A `VarBuilder` over the variables' values as plain tensors that share their storage: a
+    /// module built from it reads every later update (variables are set in place) but its
+    /// forward records no graph, for a network that takes no gradient (JIF's EMA teacher).
+    pub fn read_only(&self) -> Result<VarBuilder<'static>> {
+        let values = self.lock()?.iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
+        Ok(VarBuilder::from_tensors(values, DType::F32, &self.device))
+    }
+
     /// The current values, by name.
     pub fn tensors(&self) -> Result<BTreeMap<String, Tensor>> {
         Ok(self
