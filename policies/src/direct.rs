@@ -1,6 +1,7 @@
-//! A direct forward for 3x3 "same" convolutions (stride 1, padding 1) with AVX-512, through
-//! pulp's safe SIMD. The patch-matrix product writes nine values a pixel and channel and gemm reads
-//! them back; here a block of output positions and output channels stays in registers while the
+//! A direct 3x3 "same" convolution (stride 1, padding 1) with AVX-512, through pulp's safe SIMD:
+//! the output of such convolutions that nothing trains, and the input gradient of every one (a
+//! convolution of the same shape). The patch-matrix product writes nine values a pixel and
+//! channel and gemm reads them back (or col2im sums them); here a block of output positions and output channels stays in registers while the
 //! taps and input channels stream through, the inputs broadcast from a channel-last copy of the
 //! batch with a zero border and a panel of the kernel held in L1. The kernel rows that fall in the
 //! padding above and below are skipped. Where it does not apply (other geometries, output channels
