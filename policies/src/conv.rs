@@ -7,6 +7,8 @@
 //! optional ReLU is applied in the same pass that puts the output in [B, O, Ho, Wo] order, and its
 //! mask in the pass that puts the gradient back: the elementwise passes around a convolution are
 //! what dominated its time. A convolution is one op of the graph, with the patches inside it.
+//! 3x3 "same" convolutions take [`crate::direct`]'s kernel for their input gradient and, where
+//! neither input takes a gradient, for their output, when it applies.
 
 use crate::direct::Geometry;
 use crate::kernels::{collect_rows, contiguous_f32, contiguous_inputs, for_each_chunk, map_zip, relu_gradient};
@@ -468,10 +470,10 @@ impl Convolution {
     /// The output of a 3x3 "same" convolution by [`crate::direct`], where it applies.
     fn direct(&self, x: &[f32], weight: &[f32], batch: usize, out: usize) -> Option<Vec<f32>> {
         let p = &self.patches;
-        let geometry = Geometry { batch, channels: p.channels, height: p.height, width: p.width, out };
         if !p.same_3x3() {
             return None;
         }
+        let geometry = Geometry { batch, channels: p.channels, height: p.height, width: p.width, out };
         crate::direct::conv3x3(x, weight, geometry, self.relu)
     }
 }
