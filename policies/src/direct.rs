@@ -142,6 +142,8 @@ impl<const P: usize, const V: usize> WithSimd for Blocked<'_, '_, P, V> {
     #[inline(always)]
     fn with_simd<S: Simd>(self, simd: S) {
         let Kernel { input, panels, g, first, y, relu } = self.0;
+        // The panels are laid out in blocks of LANES output channels: only AVX-512 runs this.
+        debug_assert_eq!(S::F32_LANES, LANES, "a kernel for {LANES}-lane vectors");
         let (c, h, w) = (g.channels, g.height, g.width);
         let (plane, bordered) = (h * w, (h + 2) * (w + 2) * c);
         let images = y.len() / (g.out * plane);
@@ -149,7 +151,7 @@ impl<const P: usize, const V: usize> WithSimd for Blocked<'_, '_, P, V> {
         // Per position of these images, V vectors of accumulated outputs.
         let mut sums = vec![simd.splat_f32s(0.0); images * plane * V];
         let mut lanes = vec![0f32; S::F32_LANES];
-        for block in 0..g.out / (V * S::F32_LANES) {
+        for block in 0..g.out / (V * LANES) {
             sums.iter_mut().for_each(|v| *v = simd.splat_f32s(0.0));
             for tap in 0..9 {
                 let (ky, kx) = (tap / 3, tap % 3);
@@ -175,7 +177,7 @@ impl<const P: usize, const V: usize> WithSimd for Blocked<'_, '_, P, V> {
                 for (v, &vector) in vectors.iter().enumerate() {
                     let (head, _) = S::as_mut_simd_f32s(&mut lanes);
                     head[0] = vector;
-                    let o = (block * V + v) * S::F32_LANES;
+                    let o = (block * V + v) * LANES;
                     let out = y[(image * g.out + o) * plane + pixel..].iter_mut().step_by(plane);
                     out.zip(&lanes).for_each(|(d, &s)| *d = if relu { s.max(0.0) } else { s });
                 }
