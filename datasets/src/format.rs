@@ -27,6 +27,9 @@ pub struct DatasetSpec {
     pub tactile_cols: usize,
     /// Episodes per data file.
     pub episodes_per_file: usize,
+    /// Share of episodes whose first grasp misses and is retried (0 in datasets made before it).
+    #[serde(default)]
+    pub retry_share: f64,
 }
 
 impl DatasetSpec {
@@ -157,6 +160,9 @@ pub struct EpisodeInfo {
     pub from: usize,
     pub file_index: usize,
     pub task_index: usize,
+    /// Grasps that missed and were tried again in it.
+    #[serde(default)]
+    pub retries: u32,
 }
 
 /// A raw RGB image, rows top to bottom.
@@ -197,4 +203,6 @@ pub struct Recording {
     pub object: Object,
     pub seed: u64,
     pub frames: Vec<Frame>,
+    /// Grasps that missed and were tried again.
+    pub retries: u32,
 }

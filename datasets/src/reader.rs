@@ -102,6 +102,8 @@ impl Dataset {
                 get("data/file_index")?,
                 get("attempt")?,
             );
+            // Datasets written before retried grasps were counted have no such column.
+            let retries = batch.column_by_name("retries").map(|_| get("retries")).transpose()?;
             for row in 0..batch.num_rows() {
                 let object: Object =
                     objects.value(row).parse().map_err(|e| DatasetError::invalid(&episodes_path, format!("{e}")))?;
@@ -121,6 +123,7 @@ impl Dataset {
                     from: from.value(row) as usize,
                     file_index: file.value(row) as usize,
                     task_index,
+                    retries: retries.map_or(0, |r| r.value(row).clamp(0, i64::from(u32::MAX)) as u32),
                 });
             }
         }

@@ -267,6 +267,7 @@ impl DatasetWriter {
                 from,
                 file_index,
                 task_index: task,
+                retries: recording.retries,
             });
             from += recording.frames.len();
         }
@@ -366,6 +367,7 @@ impl DatasetWriter {
             Field::new("object", DataType::Utf8, false),
             Field::new("seed", DataType::UInt64, false),
             Field::new("attempt", DataType::Int64, false),
+            Field::new("retries", DataType::Int64, false),
         ]);
         let columns: Vec<ArrayRef> = vec![
             ints(&|e| e.index as i64),
@@ -380,6 +382,7 @@ impl DatasetWriter {
             Arc::new(StringArray::from(episodes.iter().map(|e| e.object.name()).collect::<Vec<_>>())),
             Arc::new(arrow_array::UInt64Array::from(episodes.iter().map(|e| e.seed).collect::<Vec<_>>())),
             ints(&|e| e.attempt as i64),
+            ints(&|e| i64::from(e.retries)),
         ];
         write_atomically(&episodes_path, &to_parquet(schema, columns, &episodes_path)?)?;
         // Statistics.
@@ -397,7 +400,8 @@ impl DatasetWriter {
             .iter()
             .map(|o| {
                 let tried = attempts.get(o).copied().unwrap_or(spec.episodes_per_object as u64).max(1);
-                (o.name(), json!({"kept": spec.episodes_per_object, "attempts": tried, "yield": spec.episodes_per_object as f64 / tried as f64}))
+                let retried = episodes.iter().filter(|e| e.object == *o && e.retries > 0).count();
+                (o.name(), json!({"kept": spec.episodes_per_object, "attempts": tried, "yield": spec.episodes_per_object as f64 / tried as f64, "retried": retried}))
             })
             .collect();
         let total_frames = episodes.last().map_or(0, |e| e.from + e.length);

@@ -19,6 +19,7 @@ fn spec(style: DemoStyle) -> DatasetSpec {
         tactile_rows: 4,
         tactile_cols: 4,
         episodes_per_file: 2,
+        retry_share: 0.5,
     }
 }
 
@@ -48,7 +49,7 @@ fn recording(spec: &DatasetSpec, episode: usize) -> Recording {
             },
         })
         .collect();
-    Recording { object, seed: 100 + episode as u64, frames }
+    Recording { object, seed: 100 + episode as u64, frames, retries: (episode % 2) as u32 }
 }
 
 fn write_all(dir: &Path, spec: &DatasetSpec, stop_after: Option<usize>) {
@@ -78,12 +79,16 @@ fn a_teleop_dataset_round_trips_through_the_reader() {
         let frames = dataset.read_episode(episode).expect("read");
         assert_eq!(dataset.episodes()[episode].object, expected.object);
         assert_eq!(dataset.episodes()[episode].seed, expected.seed);
+        assert_eq!(dataset.episodes()[episode].retries, expected.retries);
         assert_eq!(frames, expected.frames, "episode {episode} reads back as written");
     }
     let state = &dataset.stats()["observation.state"];
     assert!((state.max[0] - 0.09).abs() < 1e-6 && state.min[0] == 0.0, "{state:?}");
     assert_eq!(dataset.stats()["observation.images.wrist"].count[0], 48 * 45);
     assert!(dir.path().join("meta/tasks.parquet").exists() && !dir.path().join("progress.json").exists());
+    // Episodes 1 of the eggplant's 0..3 and 3 and 5 of the hammer's 3..6 retried a grasp.
+    assert_eq!(dataset.yields()["eggplant"]["retried"], 1);
+    assert_eq!(dataset.yields()["hammer"]["retried"], 2);
 }
 
 #[test]

@@ -5,7 +5,7 @@ use clap::Args;
 use datasets::{Dataset, DatasetSpec, DatasetWriter, Frame, Image, Recording};
 use indicatif::ProgressBar;
 use scenarios::{CameraName, DemoStyle, Object, Outcome, SeedDomain, Task, episode_seed};
-use sim::demo::{DemoEpisode, record_demo};
+use sim::demo::{DemoEpisode, DemoOptions, record_demo_with};
 use sim::{Env, RgbImage, SimConfig};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -40,6 +40,10 @@ pub struct DemosArgs {
     /// Side of the camera images, in pixels.
     #[arg(long, default_value_t = 64)]
     image_size: usize,
+    /// Share of episodes whose first grasp misses (closing a little high or off centre), then
+    /// re-opens, re-aligns and grasps again, as real teleoperation does; in [0, 1].
+    #[arg(long, default_value_t = DEFAULT_RETRY_SHARE)]
+    retry_share: f64,
     /// Episodes per data file (also the granularity of resuming).
     #[arg(long, default_value_t = 20)]
     episodes_per_file: usize,
@@ -50,6 +54,9 @@ pub struct DemosArgs {
     #[arg(long, required_unless_present = "check")]
     out: Option<PathBuf>,
 }
+
+/// The share of demonstrations with a missed first grasp that `harness demos` and the sweep make.
+pub const DEFAULT_RETRY_SHARE: f64 = 0.25;
 
 pub fn run(args: DemosArgs) -> Result<()> {
     if let Some(dir) = &args.check {
@@ -69,6 +76,8 @@ pub fn run(args: DemosArgs) -> Result<()> {
     }
     let sim_config = SimConfig { image_width: args.image_size, image_height: args.image_size, ..SimConfig::default() };
     sim_config.validate()?;
+    let options = DemoOptions { retry_share: args.retry_share };
+    options.validate().context("--retry-share")?;
     let spec = DatasetSpec {
         style,
         task: args.task,
@@ -82,6 +91,7 @@ pub fn run(args: DemosArgs) -> Result<()> {
         tactile_rows: sim_config.tactile.rows,
         tactile_cols: sim_config.tactile.cols,
         episodes_per_file: args.episodes_per_file,
+        retry_share: args.retry_share,
     };
     let mut writer = DatasetWriter::open(&out, spec.clone())?;
     if writer.is_complete() {
@@ -101,6 +111,7 @@ pub fn run(args: DemosArgs) -> Result<()> {
             task: args.task,
             object,
             style,
+            options,
             base_seed: args.seed,
             first: first_attempt,
             needed,
@@ -129,6 +140,7 @@ struct Job<'a> {
     task: Task,
     object: Object,
     style: DemoStyle,
+    options: DemoOptions,
     base_seed: u64,
     /// The first attempt index to run (after a resume, the one after the last recorded).
     first: u64,
@@ -144,7 +156,7 @@ type Attempt = (u64, Result<DemoEpisode, sim::SimError>);
 /// were handed to `keep`, in attempt order, whatever the thread count. Returns the number of the
 /// attempt after the last one kept (the attempts made, counting those before a resume).
 fn generate(job: &Job, mut keep: impl FnMut(DemoEpisode, u64) -> Result<()>, bar: &ProgressBar) -> Result<u64> {
-    let Job { config, task, object, style, base_seed, first, needed, threads } = *job;
+    let Job { config, task, object, style, options, base_seed, first, needed, threads } = *job;
     if needed == 0 {
         return Ok(first);
     }
@@ -165,7 +177,7 @@ fn generate(job: &Job, mut keep: impl FnMut(DemoEpisode, u64) -> Result<()>, bar
                         return;
                     }
                     let seed = episode_seed(SeedDomain::Demo, base_seed, object, attempt);
-                    if send.send((attempt, record_demo(&mut env, task, object, style, seed))).is_err() {
+                    if send.send((attempt, record_demo_with(&mut env, task, object, style, seed, options))).is_err() {
                         return;
                     }
                 }
@@ -237,7 +249,7 @@ fn to_recording(episode: &DemoEpisode) -> Recording {
             }
         })
         .collect();
-    Recording { object: episode.object, seed: episode.seed, frames }
+    Recording { object: episode.object, seed: episode.seed, frames, retries: episode.retries }
 }
 
 fn check(dir: &Path, sheet: Option<&PathBuf>, episode: usize) -> Result<()> {
@@ -260,11 +272,12 @@ fn check(dir: &Path, sheet: Option<&PathBuf>, episode: usize) -> Result<()> {
         let frames: usize = dataset.episodes().iter().filter(|e| e.object == *object).map(|e| e.length).sum();
         let y = &dataset.yields()[object.name()];
         println!(
-            "  {object:<12} {} episodes, {frames} frames, yield {}/{} = {:.0}%",
+            "  {object:<12} {} episodes, {frames} frames, yield {}/{} = {:.0}%, {} with a retried grasp",
             y["kept"],
             y["kept"],
             y["attempts"],
-            100.0 * y["yield"].as_f64().unwrap_or(0.0)
+            100.0 * y["yield"].as_f64().unwrap_or(0.0),
+            y["retried"].as_u64().unwrap_or(0)
         );
     }
     if let Some(path) = sheet {

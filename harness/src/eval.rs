@@ -25,6 +25,10 @@ pub struct EvalArgs {
     /// Base of the evaluation seeds; trial i starts from episode_seed(eval, seed, object, i).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Start from validation-domain initial states (for choosing hyperparameters) instead of the
+    /// evaluation domain's, which only report results.
+    #[arg(long)]
+    validation: bool,
     /// Rollout GIFs written for the first N trials.
     #[arg(long, default_value_t = 2)]
     gifs: u64,
@@ -63,6 +67,8 @@ pub struct EvalPlan {
     pub object: Object,
     pub trials: u64,
     pub seed: u64,
+    /// `Eval` to report, `Validation` to choose hyperparameters.
+    pub domain: SeedDomain,
     /// Trials whose rollout is written as `trial_<i>.gif` into `gif_dir`.
     pub gifs: u64,
     pub gif_dir: Option<PathBuf>,
@@ -90,7 +96,7 @@ fn run_trials(plan: &EvalPlan, trials: &[u64], bar: &ProgressBar) -> Result<Vec<
     let mut env = Env::new(SimConfig { image_width: width, image_height: height, ..SimConfig::default() })?;
     let mut rows = Vec::new();
     for &trial in trials {
-        let seed = episode_seed(SeedDomain::Eval, plan.seed, plan.object, trial);
+        let seed = episode_seed(plan.domain, plan.seed, plan.object, trial);
         let mut observation = env.reset(plan.task, plan.object, Embodiment::Robot, seed)?;
         runner.reset(task_label(plan.task), seed)?;
         let keep_gif = trial < plan.gifs && plan.gif_dir.is_some();
@@ -197,6 +203,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         object: args.object,
         trials: args.trials,
         seed: args.seed,
+        domain: if args.validation { SeedDomain::Validation } else { SeedDomain::Eval },
         gifs: args.gifs,
         gif_dir: Some(args.out.clone()),
         threads,

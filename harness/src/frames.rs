@@ -28,6 +28,11 @@ pub struct Frames {
 impl Frames {
     /// The first `episodes` episodes of `dataset`, tactile standardised by the dataset's statistics.
     pub fn load(dataset: &Dataset, episodes: usize) -> Result<Self> {
+        Self::load_episodes(dataset, &(0..episodes).collect::<Vec<_>>())
+    }
+
+    /// The episodes of `dataset` at `indices`, in that order.
+    pub fn load_episodes(dataset: &Dataset, indices: &[usize]) -> Result<Self> {
         let spec = dataset.spec();
         let stats = dataset.stats().get("observation.tactile").context("the dataset has no tactile statistics")?;
         let tactile_norm = TactileNorm {
@@ -46,8 +51,8 @@ impl Frames {
             width: spec.image_width,
             height: spec.image_height,
         };
-        let bar = crate::progress::bar(episodes as u64, "load", "per_sec").with_message("episodes");
-        for episode in 0..episodes {
+        let bar = crate::progress::bar(indices.len() as u64, "load", "per_sec").with_message("episodes");
+        for &episode in indices {
             let start = frames.images.len();
             for frame in dataset.read_episode(episode)? {
                 frames.images.push(frame.images.iter().flat_map(|i| i.pixels.iter().copied()).collect());

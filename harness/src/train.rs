@@ -8,7 +8,8 @@ use datasets::Dataset;
 use policies::checkpoint;
 use policies::encoder::EncoderConfig;
 use policies::policy::PolicyConfig;
-use policies::train::{BaselineConfig, Demos, EncoderSetup, TrainConfig, train_policy};
+use policies::train::{BaselineConfig, Demos, EncoderSetup, TrainConfig, TrainRow, TrainSummary, train_policy};
+use policies::validation::ValidationConfig;
 use scenarios::{ActionSpec, ActionTargets, Task};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -52,8 +53,23 @@ pub struct TrainArgs {
     /// recorded `delta`s.
     #[arg(long, default_value = "absolute")]
     actions: ActionTargets,
-    #[arg(long, default_value_t = 2000)]
-    steps: u64,
+    /// Passes over the training frames: the step budget is EPOCHS x frames / batch, at most
+    /// --max-steps. Training stops earlier when the validation error plateaus (--patience).
+    #[arg(long, default_value_t = DEFAULT_EPOCHS)]
+    epochs: u64,
+    #[arg(long, default_value_t = DEFAULT_MAX_STEPS)]
+    max_steps: u64,
+    /// A fixed number of optimiser steps instead of the epoch budget.
+    #[arg(long, conflicts_with = "epochs")]
+    steps: Option<u64>,
+    /// Episodes held out for validation: the dataset's last V, never trained on. 0 trains
+    /// without validation (and without the plateau rule).
+    #[arg(long, default_value_t = DEFAULT_VALIDATION_EPISODES)]
+    val_episodes: usize,
+    /// Validations in a row without a 2% better action error that end training; 0 never stops
+    /// early.
+    #[arg(long, default_value_t = ValidationConfig::default().patience)]
+    patience: u64,
     #[arg(long, default_value_t = 64)]
     batch: usize,
     #[arg(long, default_value_t = 1e-3)]
@@ -61,8 +77,9 @@ pub struct TrainArgs {
     /// Training seed (initial weights, batches, noise).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    #[arg(long, default_value_t = 200)]
-    checkpoint_every: u64,
+    /// Checkpoints written over the run (a killed run resumes from the last).
+    #[arg(long, default_value_t = 10)]
+    checkpoints: u64,
     /// Output folder; a run found there with the same config is resumed.
     #[arg(long)]
     out: PathBuf,
@@ -92,6 +109,14 @@ fn action_targets(
     }
     Ok(encoded)
 }
+
+/// Passes over the training frames a policy trains for by default (chosen on validation seeds;
+/// see docs/training.md).
+pub const DEFAULT_EPOCHS: u64 = 300;
+/// The most optimiser steps of an epoch budget.
+pub const DEFAULT_MAX_STEPS: u64 = 20_000;
+/// Episodes of a teleop dataset held out for validation by default.
+pub const DEFAULT_VALIDATION_EPISODES: usize = 5;
 
 /// What the privileged-state oracle reads of `observation.environment_state`
 /// `[object x, y, z, yaw, hole x, hole y]`: the positions, and the yaw as (cos 2yaw, sin 2yaw),
@@ -152,22 +177,62 @@ pub struct TrainPlan {
     pub preset: Preset,
     pub tactile: bool,
     pub action_targets: ActionTargets,
-    pub steps: u64,
+    pub budget: Budget,
+    /// The dataset's last episodes held out for validation.
+    pub validation_episodes: usize,
+    pub patience: u64,
     pub batch: usize,
     pub lr: f64,
     pub seed: u64,
-    pub checkpoint_every: u64,
+    /// Checkpoints per run (at least one every this many steps: steps / checkpoints).
+    pub checkpoints: u64,
 }
 
-/// Trains a policy on the first `demos` episodes of `dataset` into `out`, showing progress.
-pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, label: &str) -> Result<()> {
+/// How many optimiser steps a run may take.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Budget {
+    /// Exactly this many.
+    Steps(u64),
+    /// `epochs` passes over the training frames, at most `max_steps`.
+    Epochs { epochs: u64, max_steps: u64 },
+}
+
+impl Budget {
+    /// The steps for `frames` training frames at batch `batch`.
+    pub fn steps(self, frames: usize, batch: usize) -> Result<u64> {
+        match self {
+            Budget::Steps(0) | Budget::Epochs { epochs: 0, .. } | Budget::Epochs { max_steps: 0, .. } => {
+                bail!("the training budget must be positive (--steps, --epochs and --max-steps at least 1)")
+            }
+            Budget::Steps(steps) => Ok(steps),
+            Budget::Epochs { epochs, max_steps } => {
+                let samples = epochs.checked_mul(frames as u64).context("--epochs x frames overflows")?;
+                Ok(samples.div_ceil(batch.max(1) as u64).clamp(1, max_steps))
+            }
+        }
+    }
+}
+
+/// Trains a policy on the first `demos` episodes of `dataset` into `out`, validating it on the
+/// dataset's last `plan.validation_episodes`, showing progress.
+pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, label: &str) -> Result<TrainSummary> {
     let spec = dataset.spec();
     if !spec.has_actions() {
         bail!("the dataset holds {:?} demonstrations without actions; a policy trains on teleop demos", spec.style);
     }
     let available = dataset.episodes().len();
-    if demos == 0 || demos > available {
-        bail!("--demos {demos} must be in 1..={available} (the dataset's episodes)");
+    let held_out = plan.validation_episodes;
+    if held_out >= available {
+        bail!(
+            "a validation split of {held_out} episodes (--val-episodes) leaves none of the dataset's {available} for training"
+        );
+    }
+    if demos == 0 || demos > available - held_out {
+        bail!(
+            "--demos {demos} must be in 1..={} (the dataset's {available} episodes less the {held_out} held out for validation)",
+            available - held_out
+        );
     }
     let (setup, weights) = match &plan.encoder {
         _ if plan.privileged_state => (EncoderSetup::StateOnly, None),
@@ -199,7 +264,9 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
             (EncoderSetup::Baseline(config), weights)
         }
     };
-    let mut frames = Frames::load(dataset, demos)?;
+    // Training takes the first episodes, validation the last: the two never share an episode.
+    let indices: Vec<usize> = (0..demos).chain(available - held_out..available).collect();
+    let mut frames = Frames::load_episodes(dataset, &indices)?;
     // The policy owns the per-frame state and actions; the frames keep what the encoder reads.
     let recorded = frames.actions.take().context("the dataset has no actions")?;
     let mut proprio = std::mem::take(&mut frames.state);
@@ -211,12 +278,16 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
     let actions = action_targets(plan.action_targets, &frames.episodes, &proprio, &recorded)?;
     let obs_dim = setup.feature_dim() + proprio.first().map_or(0, Vec::len);
     let data = Demos {
-        episodes: frames.episodes.clone(),
+        episodes: frames.episodes[..demos].to_vec(),
         proprio,
         actions,
         tasks: vec![task_label(spec.task); demos],
+        validation: frames.episodes[demos..].to_vec(),
+        validation_tasks: vec![task_label(spec.task); held_out],
         frames: &frames,
     };
+    let training_frames: usize = data.episodes.iter().map(|e| e.1).sum();
+    let steps = plan.budget.steps(training_frames, plan.batch)?;
     let action_dim = ActionSpec::DIM;
     let policy = match plan.preset {
         Preset::Small => PolicyConfig::small(obs_dim, action_dim),
@@ -229,22 +300,76 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
         action_targets: plan.action_targets,
         image_size: (frames.height, frames.width),
         encoder_weights: weights.as_ref().map(weights_fingerprint).transpose()?,
-        steps: plan.steps,
+        steps,
         batch_size: plan.batch,
         optimizer: policies::optim::AdamWConfig { lr: plan.lr, ..Default::default() },
-        warmup_steps: (plan.steps / 20).min(500),
+        warmup_steps: (steps / 20).min(500),
         // Training seeds live in their own domain, apart from demonstration and evaluation seeds.
         seed: scenarios::run_seed(scenarios::SeedDomain::Train, plan.seed),
-        checkpoint_every: plan.checkpoint_every,
+        checkpoint_every: steps.div_ceil(plan.checkpoints.max(1)).max(1),
+        validation: ValidationConfig { patience: plan.patience, ..ValidationConfig::default() },
     };
     config.validate()?;
     let bar = crate::progress::bar(config.steps, label, "per_sec");
-    train_policy(&config, &data, weights.as_ref(), out, |row| {
+    let mut validated = String::new();
+    let summary = train_policy(&config, &data, weights.as_ref(), out, |row| {
         bar.set_position(row.step);
-        bar.set_message(format!("loss {:.4}", row.loss));
+        if let Some(v) = row.validation {
+            validated = format!(", val {:.1} mm, gripper {:.3}", v.position_mm, v.gripper);
+        }
+        bar.set_message(format!("loss {:.4}{validated}", row.loss));
     })?;
     bar.finish_and_clear();
-    Ok(())
+    write_training_plot(out)?;
+    Ok(summary)
+}
+
+/// `losses.png`: the training loss (smoothed) and the validation loss, and the validation action
+/// errors, over the steps of `out/losses.csv`.
+pub fn write_training_plot(out: &Path) -> Result<()> {
+    let path = out.join("losses.csv");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let header: Vec<&str> = text.lines().next().unwrap_or_default().split(',').collect();
+    if header != TrainRow::CSV_HEADER.split(',').collect::<Vec<_>>() {
+        bail!("{} does not have the columns {}", path.display(), TrainRow::CSV_HEADER);
+    }
+    let mut columns: Vec<Vec<(f64, f64)>> = vec![Vec::new(); header.len()];
+    for line in text.lines().skip(1) {
+        let fields: Vec<&str> = line.split(',').collect();
+        let Some(step) = fields.first().and_then(|s| s.parse::<f64>().ok()) else { continue };
+        for (column, field) in columns.iter_mut().zip(&fields).skip(1) {
+            if let Ok(value) = field.parse::<f64>() {
+                column.push((step, value));
+            }
+        }
+    }
+    // The per-step loss is noisy (one diffusion timestep per sample): a running mean of 50 steps.
+    let smoothed: Vec<(f64, f64)> = columns[1]
+        .iter()
+        .enumerate()
+        .map(|(i, &(step, _))| {
+            let window = &columns[1][i.saturating_sub(49)..=i];
+            (step, window.iter().map(|p| p.1).sum::<f64>() / window.len() as f64)
+        })
+        .collect();
+    use crate::sweep::plots::{LinePanel, write_lines};
+    let panels = [
+        LinePanel {
+            title: "diffusion loss".into(),
+            y_label: "MSE of the noise".into(),
+            lines: vec![("training (mean of 50 steps)".into(), smoothed), ("validation".into(), columns[4].clone())],
+        },
+        LinePanel {
+            title: "validation, open loop".into(),
+            y_label: "error of the executed actions".into(),
+            lines: vec![
+                ("position (cm)".into(), columns[6].iter().map(|&(s, v)| (s, v / 10.0)).collect()),
+                ("yaw (rad)".into(), columns[7].clone()),
+                ("gripper".into(), columns[8].clone()),
+            ],
+        },
+    ];
+    write_lines(&out.join("losses.png"), &panels)
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
@@ -267,15 +392,35 @@ pub fn run(args: TrainArgs) -> Result<()> {
         preset: args.preset,
         tactile: !args.no_tactile,
         action_targets: args.actions,
-        steps: args.steps,
+        budget: match args.steps {
+            Some(steps) => Budget::Steps(steps),
+            None => Budget::Epochs { epochs: args.epochs, max_steps: args.max_steps },
+        },
+        validation_episodes: args.val_episodes,
+        patience: args.patience,
         batch: args.batch,
         lr: args.lr,
         seed: args.seed,
-        checkpoint_every: args.checkpoint_every,
+        checkpoints: args.checkpoints,
     };
     let dataset = Dataset::open(&args.data)?;
-    train(&plan, &dataset, args.demos, &args.out, "train")?;
-    println!("wrote {}: policy.safetensors, checkpoint.safetensors, losses.csv, config.json", args.out.display());
+    let summary = train(&plan, &dataset, args.demos, &args.out, "train")?;
+    let ending = if summary.stopped_early { "stopped at the validation plateau" } else { "the whole budget" };
+    println!("trained {} steps ({ending})", summary.steps);
+    if let Some(v) = summary.last_validation {
+        println!(
+            "validation, open loop: position {:.1} mm, yaw {:.3} rad, gripper {:.3}, action MSE {:.4} (best {:.4})",
+            v.position_mm,
+            v.yaw_rad,
+            v.gripper,
+            v.action_mse,
+            summary.best_action_mse.unwrap_or(v.action_mse)
+        );
+    }
+    println!(
+        "wrote {}: policy.safetensors, checkpoint.safetensors, losses.csv, losses.png, config.json",
+        args.out.display()
+    );
     Ok(())
 }
 

@@ -11,16 +11,14 @@ pub fn mish(xs: &Tensor) -> Result<Tensor> {
     if xs.dtype() != candle_core::DType::F32 {
         candle_core::bail!("mish is implemented for f32 tensors, got {:?}", xs.dtype())
     }
-    xs.apply_op1(MISH)
+    xs.apply_op1(Mish::Value)
 }
 
 /// tanh(softplus(x)) and exp(x), with one exponential: with n = exp(x),
-/// tanh(ln(1 + n)) = n(n + 2) / (n(n + 2) + 2). Above x = 20 it is 1 to f32 precision.
+/// tanh(ln(1 + n)) = n(n + 2) / (n(n + 2) + 2). Branch-free so that it vectorises: from x = 20 on
+/// it is 1 to f32 precision, so x is capped there.
 fn tanh_softplus(x: f32) -> (f32, f32) {
-    if x > 20.0 {
-        return (1.0, f32::INFINITY);
-    }
-    let n = x.exp();
+    let n = exp(x.min(20.0));
     let a = n * (n + 2.0);
     (a / (a + 2.0), n)
 }
@@ -29,25 +27,27 @@ fn mish_value(x: f32) -> f32 {
     x * tanh_softplus(x).0
 }
 
-/// d mish / dx = t + x (1 - t^2) sigmoid(x), with t = tanh(softplus(x)).
+/// d mish / dx = t + x (1 - t^2) sigmoid(x), with t = tanh(softplus(x)); from x = 20 on, 1 - t^2
+/// is 0 and the slope 1.
 fn mish_slope(x: f32) -> f32 {
     let (t, n) = tanh_softplus(x);
-    if n.is_infinite() { 1.0 } else { t + x * (1.0 - t * t) * n / (1.0 + n) }
+    t + x * (1.0 - t * t) * n / (1.0 + n)
 }
 
-/// An elementwise f32 op with an optional derivative: the backward multiplies the incoming
-/// gradient by `slope` at the input (itself an op of this kind, without a backward).
-struct Elementwise {
-    name: &'static str,
-    value: fn(f32) -> f32,
-    slope: Option<fn(f32) -> f32>,
+/// Mish's value, or (without a backward) its slope, as one op over the whole tensor. An enum
+/// rather than function pointers, so that each loop inlines its function and vectorises.
+#[derive(Clone, Copy)]
+enum Mish {
+    Value,
+    Slope,
 }
 
-const MISH: Elementwise = Elementwise { name: "mish", value: mish_value, slope: Some(mish_slope) };
-
-impl candle_core::CustomOp1 for Elementwise {
+impl candle_core::CustomOp1 for Mish {
     fn name(&self) -> &'static str {
-        self.name
+        match self {
+            Mish::Value => "mish",
+            Mish::Slope => "mish_slope",
+        }
     }
 
     fn cpu_fwd(
@@ -55,15 +55,19 @@ impl candle_core::CustomOp1 for Elementwise {
         storage: &candle_core::CpuStorage,
         layout: &candle_core::Layout,
     ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        let input = crate::kernels::contiguous_f32(storage, layout, self.name)?;
-        let values = crate::kernels::map_values(input, self.value);
+        let input = crate::kernels::contiguous_f32(storage, layout, self.name())?;
+        let values = match self {
+            Mish::Value => crate::kernels::map_values(input, mish_value),
+            Mish::Slope => crate::kernels::map_values(input, mish_slope),
+        };
         Ok((candle_core::CpuStorage::F32(values), layout.shape().clone()))
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        let Some(slope) = self.slope else { return Ok(None) };
-        let derivative = Elementwise { name: "slope", value: slope, slope: None };
-        Ok(Some(grad_res.mul(&arg.contiguous()?.apply_op1_no_bwd(&derivative)?)?))
+        match self {
+            Mish::Value => Ok(Some(grad_res.mul(&arg.contiguous()?.apply_op1_no_bwd(&Mish::Slope)?)?)),
+            Mish::Slope => Ok(None),
+        }
     }
 }
 

@@ -37,6 +37,7 @@ pub mod tcl;
 pub mod train;
 mod training;
 pub mod unet;
+pub mod validation;
 
 pub use error::PolicyError;
 

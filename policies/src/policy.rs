@@ -35,12 +35,13 @@ pub struct PolicyConfig {
 }
 
 impl PolicyConfig {
-    /// Sized for a 2-core CPU: H = 2, K = 8.
+    /// Sized for a 2-core CPU: H = 2, and Diffusion Policy's chunking, K = 16 predicted and 8
+    /// executed (docs/training.md has the measurements behind it).
     pub fn small(obs_dim: usize, action_dim: usize) -> Self {
         Self {
             obs_horizon: 2,
-            action_horizon: 8,
-            actions_executed: 4,
+            action_horizon: 16,
+            actions_executed: 8,
             obs_dim,
             action_dim,
             tasks: 2,
@@ -204,11 +205,22 @@ impl DiffusionPolicy {
     /// The DDPM training loss: MSE between the true and the predicted noise, at one uniformly
     /// drawn timestep per row. `actions` are normalised, [B, K, action_dim].
     pub fn loss(&self, cond: &Tensor, actions: &Tensor, rng: &mut Rng) -> Result<Tensor> {
-        let b = actions.dim(0)?;
+        let (timesteps, noise) = self.draw_noise(actions.dims(), rng)?;
+        self.loss_at(cond, actions, &timesteps, &noise)
+    }
+
+    /// A timestep per row and the noise of a batch of action chunks of shape `dims`.
+    pub fn draw_noise(&self, dims: &[usize], rng: &mut Rng) -> Result<(Vec<usize>, Tensor)> {
+        let b = dims.first().copied().unwrap_or(0);
         let timesteps: Vec<usize> = (0..b).map(|_| rng.below(self.config.schedule.train_steps)).collect();
-        let noise = rng.normal_tensor(actions.dims(), 0.0, 1.0, actions.device())?;
-        let noisy = self.schedule.add_noise(actions, &noise, &timesteps)?;
-        let predicted = self.unet.forward(&noisy, &timesteps, cond)?;
+        let noise = rng.normal_tensor(dims, 0.0, 1.0, self.params.device())?;
+        Ok((timesteps, noise))
+    }
+
+    /// The DDPM loss at given timesteps and noise.
+    pub fn loss_at(&self, cond: &Tensor, actions: &Tensor, timesteps: &[usize], noise: &Tensor) -> Result<Tensor> {
+        let noisy = self.schedule.add_noise(actions, noise, timesteps)?;
+        let predicted = self.unet.forward(&noisy, timesteps, cond)?;
         Ok((predicted - noise)?.sqr()?.mean_all()?)
     }
 
@@ -256,7 +268,7 @@ mod tests {
         assert_eq!(config.ema_decay(0), 0.0);
         assert!((config.ema_decay(15) - (1.0 - 16f64.powf(-0.75))).abs() < 1e-12);
         assert_eq!(config.ema_decay(u64::MAX / 2), 0.9999);
-        assert!(PolicyConfig { actions_executed: 9, ..config.clone() }.validate().is_err());
+        assert!(PolicyConfig { actions_executed: 17, ..config.clone() }.validate().is_err());
         assert!(PolicyConfig { action_horizon: 6, ..config }.validate().is_err(), "6 does not halve twice");
     }
 }

@@ -12,6 +12,7 @@ use crate::params::Params;
 use crate::policy::{DiffusionPolicy, Normalizer, PolicyConfig};
 use crate::rng::Rng;
 use crate::training::{self, LossLog};
+use crate::validation::{Plateau, ValidationConfig, ValidationScores, ValidationSet};
 use crate::{PolicyError, Result};
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
@@ -177,6 +178,8 @@ pub struct TrainConfig {
     pub warmup_steps: u64,
     pub seed: u64,
     pub checkpoint_every: u64,
+    /// Scoring on the validation episodes and the plateau rule that may end training early.
+    pub validation: ValidationConfig,
 }
 
 impl TrainConfig {
@@ -204,43 +207,65 @@ impl TrainConfig {
         if self.batch_size == 0 {
             return Err(PolicyError::Config("batch_size must be positive".into()));
         }
+        self.validation.validate()?;
         training::check_schedule(self.steps, self.checkpoint_every, self.optimizer.lr)
     }
 }
 
 /// Encoder inputs of dataset frames by global index (tactile already normalised).
-pub trait FrameSource {
+pub trait FrameSource: Sync {
     fn inputs(&self, frames: &[usize]) -> Result<EncoderInput>;
 }
 
-/// Robot demonstrations, frame by frame.
+/// Robot demonstrations, frame by frame: the training episodes and the validation episodes, which
+/// are scored but never trained on, with their frames in the same per-frame tables.
 pub struct Demos<'a> {
-    /// `(first frame, length)` of each demonstration.
+    /// `(first frame, length)` of each training demonstration.
     pub episodes: Vec<(usize, usize)>,
     /// Per frame, raw proprioception.
     pub proprio: Vec<Vec<f32>>,
     /// Per frame, the raw action target (as the config's `action_targets` say).
     pub actions: Vec<Vec<f32>>,
-    /// Per demonstration, its task label.
+    /// Per training demonstration, its task label.
     pub tasks: Vec<usize>,
+    /// `(first frame, length)` of each validation demonstration; may be empty.
+    pub validation: Vec<(usize, usize)>,
+    /// Per validation demonstration, its task label.
+    pub validation_tasks: Vec<usize>,
     pub frames: &'a dyn FrameSource,
 }
 
 impl std::fmt::Debug for Demos<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Demos").field("episodes", &self.episodes.len()).field("frames", &self.proprio.len()).finish()
+        f.debug_struct("Demos")
+            .field("episodes", &self.episodes.len())
+            .field("validation", &self.validation.len())
+            .field("frames", &self.proprio.len())
+            .finish()
     }
 }
 
 impl Demos<'_> {
     fn check(&self) -> Result<()> {
-        let frames: usize = self.episodes.iter().map(|e| e.1).sum();
         if self.episodes.is_empty() || self.episodes.iter().any(|e| e.1 == 0) {
             return Err(PolicyError::Config("training needs at least one non-empty demonstration".into()));
         }
-        if self.proprio.len() != frames || self.actions.len() != frames || self.tasks.len() != self.episodes.len() {
+        if self.validation.iter().any(|e| e.1 == 0) || self.validation_tasks.len() != self.validation.len() {
             return Err(PolicyError::Config(format!(
-                "{} episodes of {frames} frames, but {} proprioception rows, {} action rows and {} task labels",
+                "{} validation episodes (each non-empty) need as many task labels, not {}",
+                self.validation.len(),
+                self.validation_tasks.len()
+            )));
+        }
+        let mut spans: Vec<(usize, usize)> = self.episodes.iter().chain(&self.validation).copied().collect();
+        spans.sort_unstable();
+        if spans.windows(2).any(|w| w[0].0 + w[0].1 > w[1].0) {
+            return Err(PolicyError::Config("a validation episode shares frames with a training episode".into()));
+        }
+        let frames = spans.last().map_or(0, |&(start, len)| start + len);
+        if self.proprio.len() < frames || self.actions.len() < frames || self.tasks.len() != self.episodes.len() {
+            return Err(PolicyError::Config(format!(
+                "{} episodes reaching frame {frames}, but {} proprioception rows, {} action rows and {} task labels",
                 self.episodes.len(),
                 self.proprio.len(),
                 self.actions.len(),
@@ -250,12 +275,18 @@ impl Demos<'_> {
         Ok(())
     }
 
-    /// Action and proprioception statistics of these demos, with the given tactile statistics.
+    /// Frame indices of the training episodes.
+    fn training_frames(&self) -> impl Iterator<Item = usize> + '_ {
+        self.episodes.iter().flat_map(|&(start, len)| start..start + len)
+    }
+
+    /// Action and proprioception statistics of the training episodes, with the given tactile
+    /// statistics.
     pub fn stats(&self, tactile: TactileNorm) -> Result<PolicyStats> {
         self.check()?;
         Ok(PolicyStats {
-            action: Normalizer::fit(self.actions.iter().map(Vec::as_slice))?,
-            proprio: Normalizer::fit(self.proprio.iter().map(Vec::as_slice))?,
+            action: Normalizer::fit(self.training_frames().map(|i| self.actions[i].as_slice()))?,
+            proprio: Normalizer::fit(self.training_frames().map(|i| self.proprio[i].as_slice()))?,
             tactile,
         })
     }
@@ -302,11 +333,80 @@ pub struct TrainRow {
     pub loss: f64,
     pub lr: f64,
     pub grad_norm: f64,
+    /// Set on the steps the policy was validated at.
+    pub validation: Option<ValidationScores>,
 }
 
-/// Trains a diffusion policy into `out`: `config.json`, `losses.csv`, `checkpoint.safetensors`
-/// (resumed from when there with the same config), `latents.safetensors` for a frozen encoder, and
-/// at the end `policy.safetensors` (the EMA weights, the frozen encoder's weights, the config).
+impl TrainRow {
+    pub const CSV_HEADER: &'static str =
+        "step,loss,lr,grad_norm,val_loss,val_action_mse,val_position_mm,val_yaw_rad,val_gripper";
+
+    /// The row as `losses.csv` writes it; the validation columns are empty between validations.
+    pub fn csv(&self) -> String {
+        let validation = self.validation.map_or_else(
+            || ",,,,".to_owned(),
+            |v| format!("{},{},{},{},{}", v.loss, v.action_mse, v.position_mm, v.yaw_rad, v.gripper),
+        );
+        format!("{},{},{},{},{validation}", self.step, self.loss, self.lr, self.grad_norm)
+    }
+}
+
+/// How a training run ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrainSummary {
+    /// Optimiser steps taken in all (a resumed run counts those before it too).
+    pub steps: u64,
+    /// Whether the validation plateau ended training before its step budget.
+    pub stopped_early: bool,
+    /// The best validation action error (normalised MSE), when there was validation.
+    pub best_action_mse: Option<f64>,
+    /// The last validation's scores.
+    pub last_validation: Option<ValidationScores>,
+}
+
+/// The policy's per-step features of observation frames: cached latents of a frozen encoder, an
+/// encoder run on the frames, or none (state only).
+enum Features<'a> {
+    Cached(&'a Tensor),
+    Encoded(&'a ObsEncoder),
+}
+
+impl Features<'_> {
+    fn of(&self, demos: &Demos, frames: &[usize]) -> Result<Option<Tensor>> {
+        match self {
+            Self::Cached(latents) => {
+                let index = Tensor::from_vec(frames.iter().map(|&i| i as u32).collect(), frames.len(), &Device::Cpu)?;
+                Ok(Some(latents.index_select(&index, 0)?))
+            }
+            Self::Encoded(ObsEncoder::StateOnly) => Ok(None),
+            Self::Encoded(encoder) => encoder.forward(Some(&demos.frames.inputs(frames)?)),
+        }
+    }
+
+    /// The conditioning of windows whose observation frames are `obs_frames` (H per window).
+    fn condition(
+        &self,
+        policy: &DiffusionPolicy,
+        demos: &Demos,
+        stats: &PolicyStats,
+        obs_frames: &[usize],
+        tasks: &[usize],
+    ) -> Result<Tensor> {
+        let h = policy.config.obs_horizon;
+        let proprio = gather(&demos.proprio, obs_frames, h, &stats.proprio)?;
+        let obs = match self.of(demos, obs_frames)? {
+            Some(features) => Tensor::cat(&[features.reshape((tasks.len(), h, ()))?, proprio], 2)?,
+            None => proprio,
+        };
+        policy.condition(&obs, tasks)
+    }
+}
+
+/// Trains a diffusion policy into `out`: `config.json`, `losses.csv` (per step the loss, and at
+/// every validation the held-out scores), `checkpoint.safetensors` (resumed from when there with
+/// the same config), `latents.safetensors` for a frozen encoder, and at the end
+/// `policy.safetensors` (the EMA weights, the frozen encoder's weights, the config). Training runs
+/// `config.steps` steps, or stops earlier when the validation action error plateaus.
 /// `encoder_weights` are the pre-trained ViTacT's (required for the frozen and fine-tuned set-ups,
 /// names relative to the encoder) or, for the baseline, optional initial weights of each view's
 /// CNN (names relative to the CNN; parameters the file leaves out keep their initialisation).
@@ -316,7 +416,7 @@ pub fn train_policy(
     encoder_weights: Option<&BTreeMap<String, Tensor>>,
     out: &Path,
     mut on_step: impl FnMut(&TrainRow),
-) -> Result<()> {
+) -> Result<TrainSummary> {
     config.validate()?;
     demos.check()?;
     training::create_out_dir(out)?;
@@ -326,7 +426,7 @@ pub fn train_policy(
 
     // Frozen: the encoder lives outside the trained parameters and its latents are cached.
     let mut frozen = None;
-    let mut trained_encoder = None;
+    let mut encoders = None;
     match &config.encoder {
         EncoderSetup::Frozen(encoder_config) => {
             let weights = encoder_weights
@@ -355,7 +455,7 @@ pub fn train_policy(
         }
         setup => {
             let encoder = ObsEncoder::new(setup, policy.params.var_builder().pp("obs_encoder"))?;
-            ObsEncoder::new(setup, policy.ema_params.var_builder().pp("obs_encoder"))?;
+            let ema_encoder = ObsEncoder::new(setup, policy.ema_params.var_builder().pp("obs_encoder"))?;
             if let Some(weights) = encoder_weights {
                 match setup {
                     EncoderSetup::FineTuned(_) => {
@@ -376,9 +476,38 @@ pub fn train_policy(
                 return Err(PolicyError::Config("a fine-tuned encoder needs its pre-trained weights".into()));
             }
             policy.ema_params.copy_from(&policy.params)?;
-            trained_encoder = Some(encoder);
+            encoders = Some((encoder, ema_encoder));
         }
     }
+    // Training reads the trained encoder; validation, like the saved policy, the EMA one.
+    let (features, ema_features) = match (&frozen, &encoders) {
+        (Some((_, latents)), _) => (Features::Cached(latents), Features::Cached(latents)),
+        (None, Some((encoder, ema))) => (Features::Encoded(encoder), Features::Encoded(ema)),
+        (None, None) => return Err(PolicyError::Config("no encoder was built".into())),
+    };
+
+    // Validation windows and noise come from a stream of their own, drawn before training.
+    let validation_set = ValidationSet::new(
+        &demos.validation,
+        &demos.validation_tasks,
+        &policy,
+        config.validation.windows,
+        &mut Rng::new(config.seed).fork(7),
+    )?;
+    // Cached latents and the state do not change while training; a trained encoder's features do.
+    let fixed_features = frozen.is_some() || matches!(encoders, Some((ObsEncoder::StateOnly, _)));
+    let validation = match validation_set {
+        Some(set) => {
+            let targets = gather(&demos.actions, &set.action_frames, c.action_horizon, &config.stats.action)?;
+            let cond = fixed_features
+                .then(|| ema_features.condition(&policy, demos, &config.stats, &set.obs_frames, &set.tasks))
+                .transpose()?;
+            Some((set, cond, targets))
+        }
+        None => None,
+    };
+    let mut plateau = Plateau::new(config.validation.patience, config.validation.min_improvement);
+    let mut history: Vec<f64> = Vec::new();
 
     let mut optimizer = AdamW::new(policy.params.clone(), config.optimizer);
     let mut rng = Rng::new(config.seed).fork(2);
@@ -390,21 +519,37 @@ pub fn train_policy(
         policy.params.load_tensors(ckpt.group("model")?)?;
         policy.ema_params.load_tensors(ckpt.group("ema")?)?;
         optimizer.load_state(ckpt.state.step, &ckpt.optional_group("optim"))?;
+        if let Some(stored) = ckpt.optional_group("validation").get("history") {
+            history = stored.to_vec1::<f64>()?;
+        }
+        for &value in &history {
+            plateau.observe(value);
+        }
         rng = Rng::from_state(ckpt.state.rng);
         resumed_at = Some(ckpt.state.step);
     }
     let config_json = serde_json::to_vec_pretty(config).map_err(|e| PolicyError::Config(e.to_string()))?;
     checkpoint::write_atomically(&out.join("config.json"), &config_json)?;
-    let mut log = LossLog::open(out, "step,loss,lr,grad_norm", resumed_at);
-    let save = |optimizer: &AdamW, rng: &Rng, log: &LossLog| -> Result<()> {
+    let mut log = LossLog::open(out, TrainRow::CSV_HEADER, resumed_at);
+    let save = |optimizer: &AdamW, rng: &Rng, log: &LossLog, history: &[f64]| -> Result<()> {
         let state = TrainingState { step: optimizer.step_count(), rng: rng.state() };
         let (model, ema, optim) = (policy.params.tensors()?, policy.ema_params.tensors()?, optimizer.state_tensors()?);
-        checkpoint::save(&ckpt_path, config, &state, &[("model", &model), ("ema", &ema), ("optim", &optim)])?;
+        let mut validation = BTreeMap::new();
+        if !history.is_empty() {
+            validation.insert("history".to_owned(), Tensor::new(history, &device)?);
+        }
+        checkpoint::save(
+            &ckpt_path,
+            config,
+            &state,
+            &[("model", &model), ("ema", &ema), ("optim", &optim), ("validation", &validation)],
+        )?;
         log.save()
     };
 
     let (h, k) = (c.obs_horizon, c.action_horizon);
-    while optimizer.step_count() < config.steps {
+    let mut last_validation = None;
+    while optimizer.step_count() < config.steps && !plateau.reached() {
         let step = optimizer.step_count();
         let lr = cosine_lr(config.optimizer.lr, step, config.steps, config.warmup_steps);
         optimizer.set_lr(lr);
@@ -416,31 +561,69 @@ pub fn train_policy(
             tasks.push(demos.tasks[episode]);
         }
         let b = config.batch_size;
-        let features = match (&frozen, &trained_encoder) {
-            (Some((_, latents)), _) => {
-                let index =
-                    Tensor::from_vec(obs_frames.iter().map(|&i| i as u32).collect(), obs_frames.len(), &device)?;
-                Some(latents.index_select(&index, 0)?)
+        let (timesteps, noise) = policy.draw_noise(&[b, k, c.action_dim], &mut rng)?;
+        // The loss and gradients of the windows in `rows`, weighted by their share of the batch.
+        let part = |rows: std::ops::Range<usize>| -> Result<(f64, candle_core::backprop::GradStore)> {
+            let (first, n) = (rows.start, rows.len());
+            let cond = features.condition(
+                &policy,
+                demos,
+                &config.stats,
+                &obs_frames[first * h..rows.end * h],
+                &tasks[rows.clone()],
+            )?;
+            let actions = gather(&demos.actions, &action_frames[first * k..rows.end * k], k, &config.stats.action)?;
+            let loss = policy.loss_at(&cond, &actions, &timesteps[rows], &noise.narrow(0, first, n)?)?;
+            let weight = n as f64 / b as f64;
+            Ok((training::finite_loss(&loss, step)? * weight, (loss * weight)?.backward()?))
+        };
+        // Two halves of the batch, each with its own forward and backward, side by side when
+        // there are two threads: the same arithmetic on one thread or two, in less time on two.
+        let ((value, mut grads), second) = if b >= 2 {
+            let (first, second) = rayon::join(|| part(0..b / 2), || part(b / 2..b));
+            (first?, Some(second?))
+        } else {
+            (part(0..b)?, None)
+        };
+        let mut value = value;
+        if let Some((second_value, second_grads)) = second {
+            value += second_value;
+            for (_, var) in policy.params.vars()? {
+                let sum = match (grads.get(&var), second_grads.get(&var)) {
+                    (Some(a), Some(b)) => Some((a + b)?),
+                    (None, Some(b)) => Some(b.clone()),
+                    _ => None,
+                };
+                if let Some(sum) = sum {
+                    grads.insert(&var, sum);
+                }
             }
-            (None, Some(ObsEncoder::StateOnly)) => None,
-            (None, Some(encoder)) => encoder.forward(Some(&demos.frames.inputs(&obs_frames)?))?,
-            (None, None) => return Err(PolicyError::Config("no encoder was built".into())),
-        };
-        let proprio = gather(&demos.proprio, &obs_frames, h, &config.stats.proprio)?;
-        let obs = match features {
-            Some(features) => Tensor::cat(&[features.reshape((b, h, ()))?, proprio], 2)?,
-            None => proprio,
-        };
-        let actions = gather(&demos.actions, &action_frames, k, &config.stats.action)?;
-        let loss = policy.loss(&policy.condition(&obs, &tasks)?, &actions, &mut rng)?;
-        let value = training::finite_loss(&loss, step)?;
-        let stats = optimizer.step(&loss.backward()?)?;
+        }
+        let stats = optimizer.step(&grads)?;
         policy.update_ema(optimizer.step_count())?;
-        let row = TrainRow { step: optimizer.step_count(), loss: value, lr, grad_norm: stats.grad_norm };
-        log.push(format!("{},{},{},{}", row.step, row.loss, row.lr, row.grad_norm));
+        let mut row =
+            TrainRow { step: optimizer.step_count(), loss: value, lr, grad_norm: stats.grad_norm, validation: None };
+        let last = row.step == config.steps;
+        if let Some((set, cond, targets)) = &validation
+            && (row.step.is_multiple_of(config.validation.every) || last)
+        {
+            let cond = match cond {
+                Some(cond) => cond.clone(),
+                None => ema_features.condition(&policy, demos, &config.stats, &set.obs_frames, &set.tasks)?,
+            };
+            let scores = set.score(&policy, &cond.detach(), targets, &demos.actions, &config.stats.action)?;
+            if !scores.action_mse.is_finite() {
+                return Err(PolicyError::NonFinite { step: row.step, what: "the validation action error".into() });
+            }
+            history.push(scores.action_mse);
+            plateau.observe(scores.action_mse);
+            row.validation = Some(scores);
+            last_validation = Some(scores);
+        }
+        log.push(row.csv());
         on_step(&row);
-        if row.step.is_multiple_of(config.checkpoint_every) || row.step == config.steps {
-            save(&optimizer, &rng, &log)?;
+        if row.step.is_multiple_of(config.checkpoint_every) || last || plateau.reached() {
+            save(&optimizer, &rng, &log, &history)?;
         }
     }
     let ema = policy.ema_params.tensors()?;
@@ -450,7 +633,13 @@ pub fn train_policy(
         groups.push(("frozen_encoder", weights));
     }
     let state = TrainingState { step: optimizer.step_count(), rng: rng.state() };
-    checkpoint::save(&out.join("policy.safetensors"), config, &state, &groups)
+    checkpoint::save(&out.join("policy.safetensors"), config, &state, &groups)?;
+    Ok(TrainSummary {
+        steps: optimizer.step_count(),
+        stopped_early: optimizer.step_count() < config.steps,
+        best_action_mse: (!history.is_empty()).then(|| plateau.best()),
+        last_validation,
+    })
 }
 
 /// A trained policy acting in closed loop: it keeps the last H observation features and a queue
@@ -464,6 +653,8 @@ pub struct PolicyRunner {
     queue: VecDeque<Vec<f32>>,
     rng: Rng,
     task: usize,
+    /// Action chunks sampled since the last reset.
+    chunks: u64,
 }
 
 impl PolicyRunner {
@@ -492,11 +683,17 @@ impl PolicyRunner {
             queue: VecDeque::new(),
             rng: Rng::new(0),
             task: 0,
+            chunks: 0,
         })
     }
 
     pub fn config(&self) -> &TrainConfig {
         &self.config
+    }
+
+    /// Action chunks sampled since the last reset: one per `actions_executed` actions.
+    pub fn chunks_sampled(&self) -> u64 {
+        self.chunks
     }
 
     /// Starts an episode with task label `task`; `seed` drives the sampling noise.
@@ -508,6 +705,7 @@ impl PolicyRunner {
         self.queue.clear();
         self.rng = Rng::new(seed);
         self.task = task;
+        self.chunks = 0;
         Ok(())
     }
 
@@ -543,7 +741,15 @@ impl PolicyRunner {
             let cond = self.policy.condition(&obs, &[self.task])?;
             let chunk = stats.action.denormalize(&self.policy.sample(&cond, None, &mut self.rng)?)?;
             let rows = chunk.squeeze(0)?.to_vec2::<f32>()?;
+            if rows.len() != c.action_horizon {
+                return Err(PolicyError::Config(format!(
+                    "a chunk of {} actions, not K = {}",
+                    rows.len(),
+                    c.action_horizon
+                )));
+            }
             self.queue.extend(rows.into_iter().take(c.actions_executed));
+            self.chunks += 1;
         }
         self.queue.pop_front().ok_or_else(|| PolicyError::Config("the policy produced no actions".into()))
     }

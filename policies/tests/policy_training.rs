@@ -13,29 +13,30 @@ use policies::train::{
     BaselineConfig, Demos, EncoderSetup, FrameSource, PolicyRunner, TactileNorm, TrainConfig, sample_window,
     train_policy,
 };
-use std::cell::Cell;
+use policies::validation::ValidationConfig;
 use std::collections::BTreeMap;
 use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 const FRAMES_PER_DEMO: usize = 10;
 
 /// Frame `i` is a grey image of brightness `i / 20` in every view with flat tactile readings;
 /// it fails at the `fail_at`-th call when set, like data that goes away mid-run.
 struct Grey {
-    calls: Cell<usize>,
+    calls: AtomicUsize,
     fail_at: Option<usize>,
 }
 
 impl Grey {
     fn new() -> Self {
-        Self { calls: Cell::new(0), fail_at: None }
+        Self { calls: AtomicUsize::new(0), fail_at: None }
     }
 }
 
 impl FrameSource for Grey {
     fn inputs(&self, frames: &[usize]) -> policies::Result<EncoderInput> {
-        self.calls.set(self.calls.get() + 1);
-        if Some(self.calls.get()) == self.fail_at {
+        let call = self.calls.fetch_add(1, Ordering::SeqCst) + 1;
+        if Some(call) == self.fail_at {
             return Err(PolicyError::Config("the data went away".into()));
         }
         let size = 3 * 3 * 16 * 16;
@@ -64,6 +65,8 @@ fn demos(frames: &dyn FrameSource) -> Demos<'_> {
         proprio,
         actions,
         tasks: vec![0, 1],
+        validation: vec![],
+        validation_tasks: vec![],
         frames,
     }
 }
@@ -88,6 +91,7 @@ fn config(encoder: EncoderSetup, frames: &dyn FrameSource) -> TrainConfig {
         warmup_steps: 2,
         seed: 11,
         checkpoint_every: 2,
+        validation: ValidationConfig { every: 2, windows: 8, ..ValidationConfig::default() },
     }
 }
 
@@ -144,7 +148,7 @@ fn baseline_training_resumes_bit_for_bit_and_the_policy_acts() {
     assert_eq!(log.lines().count(), 7);
 
     let crashed = tmp.path().join("crashed");
-    let failing = Grey { calls: Cell::new(0), fail_at: Some(4) };
+    let failing = Grey { calls: AtomicUsize::new(0), fail_at: Some(4) };
     let err = train_policy(&cfg, &demos(&failing), None, &crashed, |_| {}).expect_err("crash");
     assert!(err.to_string().contains("went away"), "{err}");
     assert!(!crashed.join("policy.safetensors").exists());
@@ -166,6 +170,12 @@ fn baseline_training_resumes_bit_for_bit_and_the_policy_acts() {
     let again: Vec<Vec<f32>> =
         (0..3).map(|_| runner.act(Some(&input), &[0.3, -0.3, 0.1, 0.0, 0.04]).expect("act")).collect();
     assert_eq!(first, again, "one seed, one rollout");
+    // K = 4 predicted, 2 executed: actions 1 and 3 each start a new chunk, the 5th a third.
+    assert_eq!(runner.chunks_sampled(), 2);
+    runner.act(Some(&input), &[0.3, -0.3, 0.1, 0.0, 0.04]).expect("act");
+    assert_eq!(runner.chunks_sampled(), 2, "the 4th action is the second chunk's second");
+    runner.act(Some(&input), &[0.3, -0.3, 0.1, 0.0, 0.04]).expect("act");
+    assert_eq!(runner.chunks_sampled(), 3);
     assert!(runner.act(Some(&input), &[f32::NAN; 5]).is_err());
     assert!(runner.reset(2, 0).is_err(), "only two task labels");
 }
@@ -244,4 +254,61 @@ fn a_diverging_run_stops_with_an_error_and_keeps_the_last_good_checkpoint() {
     let ckpt = checkpoint::load(&out.join("checkpoint.safetensors"), &Device::Cpu).expect("last good checkpoint");
     assert_eq!(ckpt.state.step, step, "the checkpoint is the state before the failed step");
     assert!(!out.join("policy.safetensors").exists());
+}
+
+/// The two demos of `demos`, the first trained on and the second held out for validation.
+fn split(frames: &dyn FrameSource) -> Demos<'_> {
+    let all = demos(frames);
+    Demos {
+        episodes: vec![all.episodes[0]],
+        tasks: vec![0],
+        validation: vec![all.episodes[1]],
+        validation_tasks: vec![1],
+        ..all
+    }
+}
+
+#[test]
+fn validation_scores_held_out_episodes_and_a_plateau_ends_training() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let frames = Grey::new();
+    let mut cfg = config(EncoderSetup::StateOnly, &frames);
+    cfg.policy.obs_dim = 5;
+    cfg.stats = split(&frames).stats(cfg.stats.tactile.clone()).expect("stats");
+    // Statistics come from the training episode alone: the held-out one never moves in y.
+    assert_eq!((cfg.stats.action.min[1], cfg.stats.action.max[1]), (0.0, 0.0));
+
+    let mut validated = Vec::new();
+    let summary = train_policy(&cfg, &split(&frames), None, &tmp.path().join("full"), |r| {
+        validated.extend(r.validation.map(|v| (r.step, v)));
+    })
+    .expect("train");
+    assert_eq!((summary.steps, summary.stopped_early), (6, false), "patience 4 outlasts 3 validations");
+    assert_eq!(validated.iter().map(|v| v.0).collect::<Vec<_>>(), vec![2, 4, 6]);
+    for (_, v) in &validated {
+        assert!(v.loss > 0.0 && v.action_mse > 0.0 && v.position_mm > 0.0 && v.gripper >= 0.0, "{v:?}");
+    }
+    let log = std::fs::read_to_string(tmp.path().join("full/losses.csv")).expect("log");
+    let filled: Vec<usize> = log.lines().skip(1).map(|l| l.split(',').filter(|f| !f.is_empty()).count()).collect();
+    assert_eq!(filled, vec![4, 9, 4, 9, 4, 9], "{log}");
+
+    // Nothing counts as better than the first score: training stops at the second validation.
+    let strict = TrainConfig {
+        validation: ValidationConfig { patience: 1, min_improvement: 0.99, ..cfg.validation },
+        ..cfg.clone()
+    };
+    let out = tmp.path().join("plateau");
+    let summary = train_policy(&strict, &split(&frames), None, &out, |_| {}).expect("train");
+    assert_eq!((summary.steps, summary.stopped_early), (4, true));
+    let stopped = weights(&out.join("policy.safetensors"));
+    // Run again, it resumes from the checkpoint, sees the plateau and trains no further.
+    let again =
+        train_policy(&strict, &split(&frames), None, &out, |_| panic!("no step after the plateau")).expect("resume");
+    assert_eq!(again.steps, 4);
+    assert_eq!(weights(&out.join("policy.safetensors")), stopped);
+
+    // A validation episode that overlaps a training one is refused.
+    let overlapping = Demos { validation: vec![(5, 10)], ..split(&frames) };
+    let err = train_policy(&cfg, &overlapping, None, &tmp.path().join("bad"), |_| {}).expect_err("overlap");
+    assert!(err.to_string().contains("shares frames with a training episode"), "{err}");
 }

@@ -8,6 +8,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SeedDomain {
+    /// Held-out initial states for choosing hyperparameters and checking convergence; never used
+    /// to report a result.
+    Validation = 0,
     /// Scenes of recorded demonstrations.
     Demo = 1,
     /// Network initialisation, shuffles and diffusion noise.
@@ -36,9 +39,10 @@ pub fn run_seed(domain: SeedDomain, base: u64) -> u64 {
     ((domain as u64) << 62) | (splitmix64(splitmix64(base) ^ 0x0005_EED0_FA11) >> 2)
 }
 
-/// The domain a seed was drawn from, if any.
+/// The domain a seed was drawn from (every seed falls in one of the four).
 pub fn seed_domain(seed: u64) -> Option<SeedDomain> {
     match seed >> 62 {
+        0 => Some(SeedDomain::Validation),
         1 => Some(SeedDomain::Demo),
         2 => Some(SeedDomain::Train),
         3 => Some(SeedDomain::Eval),
@@ -54,7 +58,7 @@ mod tests {
     #[test]
     fn domains_never_share_a_seed_and_seeds_are_stable() {
         let mut seen = HashSet::new();
-        for domain in [SeedDomain::Demo, SeedDomain::Train, SeedDomain::Eval] {
+        for domain in [SeedDomain::Validation, SeedDomain::Demo, SeedDomain::Train, SeedDomain::Eval] {
             for &object in Object::ALL {
                 for index in 0..200 {
                     let seed = episode_seed(domain, 7, object, index);

@@ -31,6 +31,26 @@ pub struct DemoEpisode {
     pub seed: u64,
     pub frames: Vec<DemoFrame>,
     pub outcome: Outcome,
+    /// Grasps that missed and were tried again.
+    pub retries: u32,
+}
+
+/// What a demonstrator does beyond its style.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DemoOptions {
+    /// Share of episodes, in [0, 1], whose first grasp misses (the fingers close a little high and
+    /// off centre), after which the demonstrator re-opens, backs off, re-aligns and grasps again,
+    /// as operators correct themselves. Policies learn from these what to do after a miss.
+    pub retry_share: f64,
+}
+
+impl DemoOptions {
+    pub fn validate(&self) -> Result<(), SimError> {
+        if !(0.0..=1.0).contains(&self.retry_share) {
+            return Err(SimError::Config(format!("retry share {} must be in [0, 1]", self.retry_share)));
+        }
+        Ok(())
+    }
 }
 
 /// Widest opening between the pads, in metres, with a margin: 90 mm for the gripper, 85 mm for
@@ -48,8 +68,8 @@ struct Pose {
     gripper: f64,
 }
 
-/// Runs one demonstration episode with the environment's current config. The episode seed places
-/// the scene and drives every random choice of the demonstrator.
+/// Runs one demonstration episode with the environment's current config and no retries. The
+/// episode seed places the scene and drives every random choice of the demonstrator.
 pub fn record_demo(
     env: &mut Env,
     task: Task,
@@ -57,11 +77,35 @@ pub fn record_demo(
     style: DemoStyle,
     seed: u64,
 ) -> Result<DemoEpisode, SimError> {
+    record_demo_with(env, task, object, style, seed, DemoOptions::default())
+}
+
+/// [`record_demo`] with options (a share of episodes that miss their first grasp and retry).
+pub fn record_demo_with(
+    env: &mut Env,
+    task: Task,
+    object: Object,
+    style: DemoStyle,
+    seed: u64,
+    options: DemoOptions,
+) -> Result<DemoEpisode, SimError> {
+    options.validate()?;
     let observation = env.reset(task, object, style.embodiment(), seed)?;
     // A stream apart from the scene's: the same seed places the scene identically in every style.
-    let rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_DE30);
-    let mut demo =
-        Demonstrator { env, style, rng, frames: Vec::new(), observation, outcome: Outcome::Running, gripper: 0.0 };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_DE30);
+    // Drawn only when asked for, so that demos without retries keep their random stream.
+    let retry = options.retry_share > 0.0 && rng.random_bool(options.retry_share);
+    let mut demo = Demonstrator {
+        env,
+        style,
+        rng,
+        frames: Vec::new(),
+        observation,
+        outcome: Outcome::Running,
+        gripper: 0.0,
+        retry,
+        retries: 0,
+    };
     match task {
         Task::Grasp => demo.grasp()?,
         Task::Peg => demo.peg_in_hole()?,
@@ -71,7 +115,7 @@ pub fn record_demo(
     while demo.outcome == Outcome::Running {
         demo.step_towards(hold, if task == Task::Grasp { Phase::PostGrasp } else { Phase::Insertion })?;
     }
-    Ok(DemoEpisode { task, object, style, seed, frames: demo.frames, outcome: demo.outcome })
+    Ok(DemoEpisode { task, object, style, seed, frames: demo.frames, outcome: demo.outcome, retries: demo.retries })
 }
 
 struct Demonstrator<'a> {
@@ -82,6 +126,9 @@ struct Demonstrator<'a> {
     observation: Observation,
     outcome: Outcome,
     gripper: f64,
+    /// Whether this episode's first grasp misses on purpose.
+    retry: bool,
+    retries: u32,
 }
 
 /// `angle` wrapped into (-PI, PI].
@@ -277,7 +324,18 @@ impl Demonstrator<'_> {
             above.xyz_yaw[0] += offset * angle.cos();
             above.xyz_yaw[1] += offset * angle.sin();
         }
-        if self.move_to(above, phases[0])? || self.move_to(grasp, phases[0])? {
+        if self.move_to(above, phases[0])? {
+            return Ok(true);
+        }
+        if self.retry {
+            if self.missed_grasp(grasp, phases)? {
+                return Ok(true);
+            }
+            // Re-aligned on the object where it now lies.
+            grasp = self.world_grasp(&plan, jitter_along)?;
+            grasp.xyz_yaw[2] += z_offset;
+        }
+        if self.move_to(grasp, phases[0])? {
             return Ok(true);
         }
         if self.style == DemoStyle::Human && self.rng.random_bool(0.4) {
@@ -293,6 +351,24 @@ impl Demonstrator<'_> {
         let mut lifted = self.pose();
         lifted.xyz_yaw[2] = LIFT_Z + self.rng.random_range(-0.01..0.02);
         self.move_to(lifted, phases[2])
+    }
+
+    /// A first grasp that misses: the fingers close 3-5 cm above `grasp` and up to 8 mm off
+    /// centre, on air or on the object's top, then open again and back off upwards. Returns
+    /// whether the episode ended on the way.
+    fn missed_grasp(&mut self, grasp: Pose, phases: [Phase; 3]) -> Result<bool, SimError> {
+        let mut miss = grasp;
+        let (angle, off) = (self.rng.random_range(-PI..PI), self.rng.random_range(0.0..0.008));
+        miss.xyz_yaw[0] += off * angle.cos();
+        miss.xyz_yaw[1] += off * angle.sin();
+        miss.xyz_yaw[2] += self.rng.random_range(0.03..0.05);
+        if self.move_to(miss, phases[0])? || self.set_gripper(1.0, phases[1])? || self.set_gripper(0.0, phases[0])? {
+            return Ok(true);
+        }
+        let mut back = self.pose();
+        back.xyz_yaw[2] += self.rng.random_range(0.01..0.03);
+        self.retries += 1;
+        self.move_to(back, phases[0])
     }
 
     fn grasp(&mut self) -> Result<(), SimError> {

@@ -4,7 +4,7 @@ mod common;
 
 use common::physics_only_env;
 use scenarios::{DemoStyle, Embodiment, Object, Outcome, Phase, Task};
-use sim::demo::record_demo;
+use sim::demo::{DemoOptions, record_demo, record_demo_with};
 
 #[test]
 fn grasps_are_planned_where_a_person_would_take_the_object() {
@@ -105,4 +105,40 @@ fn teleop_actions_replayed_open_loop_reproduce_the_success() {
         }
         assert_eq!(outcome, Outcome::Success, "{object}: replay ended {outcome:?}");
     }
+}
+
+#[test]
+fn retried_grasps_close_open_and_close_again_and_still_succeed() {
+    let mut env = physics_only_env();
+    let always = DemoOptions { retry_share: 1.0 };
+    for &object in Task::Grasp.objects() {
+        for style in [DemoStyle::Teleop, DemoStyle::Human] {
+            let demo = record_demo_with(&mut env, Task::Grasp, object, style, 4, always).expect("demo");
+            assert_eq!((demo.outcome, demo.retries), (Outcome::Success, 1), "{object} {style}");
+            // The phases: the missed closing is a grasp, the re-alignment a pre-grasp again.
+            let phases: Vec<Phase> = demo.frames.iter().map(|f| f.phase).collect();
+            let runs = phases.windows(2).filter(|w| w[0] != w[1]).count();
+            assert_eq!(runs, 4, "{object} {style}: pre, grasp, pre, grasp, post: {phases:?}");
+            if style == DemoStyle::Teleop {
+                // The recorded gripper command closes, opens and closes again.
+                let closure: Vec<f64> = demo.frames.iter().map(|f| f.action.expect("action").gripper).collect();
+                let first_close = closure.iter().position(|&g| g > 0.5).expect("a closing");
+                let reopen = first_close + closure[first_close..].iter().position(|&g| g < 0.5).expect("an opening");
+                assert!(closure[reopen..].iter().any(|&g| g > 0.5), "{object}: closes again after re-opening");
+            }
+        }
+    }
+    // Without retries the demonstrator's random stream is untouched: the same episode as before.
+    let plain = record_demo(&mut env, Task::Grasp, Object::Lego, DemoStyle::Teleop, 4).expect("plain");
+    let none = record_demo_with(&mut env, Task::Grasp, Object::Lego, DemoStyle::Teleop, 4, DemoOptions::default())
+        .expect("none");
+    assert_eq!(plain.retries, 0);
+    assert_eq!(
+        plain.frames.iter().map(|f| f.action).collect::<Vec<_>>(),
+        none.frames.iter().map(|f| f.action).collect::<Vec<_>>()
+    );
+    let err =
+        record_demo_with(&mut env, Task::Grasp, Object::Lego, DemoStyle::Teleop, 4, DemoOptions { retry_share: 1.5 })
+            .expect_err("a share above 1");
+    assert!(err.to_string().contains("retry share 1.5"), "{err}");
 }

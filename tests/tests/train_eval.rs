@@ -5,7 +5,7 @@ fn run(args: &[&str]) -> Result<(), String> {
     harness::run(std::iter::once("harness").chain(args.iter().copied())).map_err(|e| format!("{e:#}"))
 }
 
-fn demos(style: &str, out: &std::path::Path) {
+fn demos(style: &str, out: &std::path::Path, episodes: &str) {
     run(&[
         "demos",
         "--style",
@@ -13,7 +13,7 @@ fn demos(style: &str, out: &std::path::Path) {
         "--objects",
         "eggplant",
         "--per-object",
-        "3",
+        episodes,
         "--image-size",
         "16",
         "--out",
@@ -26,14 +26,15 @@ fn demos(style: &str, out: &std::path::Path) {
 fn policies_train_on_teleop_demos_in_every_encoder_mode_and_run_in_closed_loop() {
     let tmp = tempfile::tempdir().expect("dir");
     let p = |name: &str| tmp.path().join(name).to_str().expect("utf-8").to_owned();
-    demos("human", &tmp.path().join("human"));
-    demos("teleop", &tmp.path().join("teleop"));
+    demos("human", &tmp.path().join("human"), "3");
+    // Three episodes to train on and one held out for validation.
+    demos("teleop", &tmp.path().join("teleop"), "4");
     run(&["pretrain", "--data", &p("human"), "--steps", "2", "--batch", "4", "--out", &p("jif")]).expect("pretrain");
 
     let teleop = p("teleop");
     let train = |extra: &[&str], out: &str| {
         let demos = if extra.contains(&"--demos") { vec![] } else { vec!["--demos", "2"] };
-        let mut args = vec!["train", "--data", &teleop, "--steps", "3", "--batch", "4"];
+        let mut args = vec!["train", "--data", &teleop, "--steps", "3", "--batch", "4", "--val-episodes", "1"];
         args.extend_from_slice(&demos);
         args.extend_from_slice(extra);
         let out = p(out);
@@ -56,12 +57,35 @@ fn policies_train_on_teleop_demos_in_every_encoder_mode_and_run_in_closed_loop()
     let err = train(&["--encoder", "none"], "dp").expect_err("other initial weights in the same folder");
     assert!(err.contains("another config"), "{err}");
     let err = train(&["--encoder", &p("jif"), "--demos", "9"], "many").expect_err("more demos than episodes");
-    assert!(err.contains("--demos 9"), "{err}");
+    assert!(err.contains("--demos 9 must be in 1..=3"), "{err}");
+    let err = train(&["--encoder", &p("jif"), "--demos", "4"], "many").expect_err("the held-out episode too");
+    assert!(err.contains("less the 1 held out for validation"), "{err}");
+    let err = run(&[
+        "train",
+        "--encoder",
+        "state",
+        "--data",
+        &teleop,
+        "--demos",
+        "1",
+        "--val-episodes",
+        "4",
+        "--out",
+        &p("many"),
+    ])
+    .expect_err("no episode left");
+    assert!(err.contains("leaves none of the dataset's 4 for training"), "{err}");
     // The privileged-state oracle: no images, the object's pose in the state; absolute targets by
     // default, so its config records them.
     train(&["--encoder", "state"], "state").expect("state oracle");
     let config = std::fs::read_to_string(tmp.path().join("state/config.json")).expect("config");
     assert!(config.contains("\"state_only\"") && config.contains("\"absolute\""), "{config}");
+    // The last step is validated on the held-out episode: its scores fill the validation columns.
+    let losses = std::fs::read_to_string(tmp.path().join("state/losses.csv")).expect("losses");
+    let last: Vec<&str> = losses.lines().last().expect("a row").split(',').collect();
+    assert_eq!(last.len(), 9, "{losses}");
+    assert!(last[4..].iter().all(|v| v.parse::<f64>().is_ok_and(f64::is_finite)), "{losses}");
+    assert_eq!(&std::fs::read(tmp.path().join("state/losses.png")).expect("plot")[1..4], b"PNG");
     let err = train(&["--encoder", "state", "--init-weights", &p("init.safetensors")], "bad").expect_err("no CNN");
     assert!(err.contains("has none"), "{err}");
     train(&["--encoder", "none", "--actions", "delta", "--no-tactile"], "delta").expect("delta actions");
@@ -86,6 +110,12 @@ fn policies_train_on_teleop_demos_in_every_encoder_mode_and_run_in_closed_loop()
         let gif = std::fs::read(tmp.path().join(format!("eval_{policy}/trial_0.gif"))).expect("gif");
         assert_eq!(&gif[..6], b"GIF89a");
     }
+    let validation = p("eval_validation");
+    run(&["eval", "--policy", &p("state"), "--trials", "1", "--gifs", "0", "--validation", "--out", &validation])
+        .expect("validation rollouts");
+    let trials = std::fs::read_to_string(tmp.path().join("eval_validation/trials.csv")).expect("trials");
+    let seed: u64 = trials.lines().nth(1).and_then(|r| r.split(',').nth(1)?.parse().ok()).expect("seed");
+    assert_eq!(scenarios::seed_domain(seed), Some(scenarios::SeedDomain::Validation), "{trials}");
     let one_thread = p("eval_dp_1");
     run(&["eval", "--policy", &p("dp"), "--trials", "2", "--gifs", "0", "--threads", "1", "--out", &one_thread])
         .expect("eval");

@@ -99,12 +99,24 @@ pub struct SweepConfig {
     pub pretrain_steps: u64,
     pub pretrain_batch: usize,
     pub pretrain_lr: f64,
+    /// Share of demonstrations (human and teleop) whose first grasp misses and is retried.
+    pub retry_share: f64,
+    /// Teleop demos held out for validation (the robot datasets' last episodes), never trained on.
+    pub validation_demos: usize,
     /// What the policies predict: `absolute` end-effector targets or the recorded `delta`s.
     pub action_targets: ActionTargets,
+    /// Passes over the training frames of a policy on cached latents or state.
+    pub train_epochs: u64,
+    /// The most training steps of such a policy.
     pub train_steps: u64,
-    /// Training steps of the DP baseline, which trains its CNNs end to end: on the CPU presets a
-    /// step of it costs about ten of a policy on cached latents.
+    /// Passes over the training frames of the DP baseline, which trains its CNNs end to end: on
+    /// the CPU presets a step of it costs about ten of a policy on cached latents.
+    pub end_to_end_epochs: u64,
+    /// The most training steps of the DP baseline.
     pub end_to_end_steps: u64,
+    /// Validations in a row without a better action error that end a policy's training; 0 trains
+    /// the whole budget.
+    pub patience: u64,
     pub train_batch: usize,
     pub train_lr: f64,
     /// Rollout GIFs kept per cell.
@@ -139,9 +151,14 @@ impl SweepConfig {
             pretrain_steps: 1500,
             pretrain_batch: 16,
             pretrain_lr: 3e-4,
+            retry_share: crate::demos::DEFAULT_RETRY_SHARE,
+            validation_demos: crate::train::DEFAULT_VALIDATION_EPISODES,
             action_targets: ActionTargets::Absolute,
-            train_steps: 2000,
+            train_epochs: crate::train::DEFAULT_EPOCHS,
+            train_steps: crate::train::DEFAULT_MAX_STEPS,
+            end_to_end_epochs: 30,
             end_to_end_steps: 600,
+            patience: 0,
             train_batch: 64,
             train_lr: 1e-3,
             gifs_per_cell: 1,
@@ -160,6 +177,7 @@ impl SweepConfig {
                 human_peg_demos: 2,
                 pretrain_steps: 4,
                 pretrain_batch: 4,
+                validation_demos: 1,
                 train_steps: 6,
                 end_to_end_steps: 6,
                 train_batch: 4,
@@ -238,6 +256,9 @@ impl SweepConfig {
             if !(lr > 0.0 && lr < 1.0) {
                 bail!("config `{name}` {lr} must be in (0, 1)");
             }
+        }
+        if !(0.0..=1.0).contains(&self.retry_share) {
+            bail!("config `retry_share` {} must be in [0, 1]", self.retry_share);
         }
         if self.methods.is_empty() {
             bail!("config `methods` is empty");

@@ -2,6 +2,7 @@
 //! need, each named by a hash of everything that decides its content.
 
 use super::config::{Method, ModelSize, SweepConfig};
+use crate::train::Budget;
 use anyhow::{Context, Result};
 use datasets::Dataset;
 use scenarios::{DemoStyle, Object, Task};
@@ -39,6 +40,8 @@ pub struct DemosKey {
     pub per_object: usize,
     pub seed: u64,
     pub image_size: usize,
+    /// Share of episodes whose first grasp misses and is retried.
+    pub retry_share: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -65,7 +68,10 @@ pub struct PolicyKey {
     pub demos: usize,
     pub tactile: bool,
     pub action_targets: scenarios::ActionTargets,
-    pub steps: u64,
+    pub budget: crate::train::Budget,
+    /// The robot dataset's last episodes, held out for validation.
+    pub validation_episodes: usize,
+    pub patience: u64,
     pub batch: usize,
     pub lr: f64,
     pub seed: u64,
@@ -186,15 +192,16 @@ impl Plan {
                 per_object,
                 seed: config.seed,
                 image_size: config.image_size,
+                retry_share: config.retry_share,
             })
         };
         let human_grasp =
             add(demos(DemoStyle::Human, Task::Grasp, config.objects.clone(), config.human_demos_per_object));
         let human_peg = add(demos(DemoStyle::Human, Task::Peg, vec![Object::Peg], config.human_peg_demos));
-        let robot_grasp =
-            add(demos(DemoStyle::Teleop, Task::Grasp, vec![in_distribution], config.robot_demos_needed(Task::Grasp)));
-        let robot_peg =
-            add(demos(DemoStyle::Teleop, Task::Peg, vec![Object::Peg], config.robot_demos_needed(Task::Peg)));
+        // The robot datasets end in the validation episodes, which no policy trains on.
+        let robot = |task| config.robot_demos_needed(task) + config.validation_demos;
+        let robot_grasp = add(demos(DemoStyle::Teleop, Task::Grasp, vec![in_distribution], robot(Task::Grasp)));
+        let robot_peg = add(demos(DemoStyle::Teleop, Task::Peg, vec![Object::Peg], robot(Task::Peg)));
         let mut encoder = |method: &str, data: &String, tactile: bool| {
             add(Artifact::Encoder(EncoderKey {
                 method: method.to_owned(),
@@ -230,7 +237,13 @@ impl Plan {
                 demos: cell.demos,
                 tactile: cell.tactile,
                 action_targets: config.action_targets,
-                steps: if cell.method == Method::Dp { config.end_to_end_steps } else { config.train_steps },
+                budget: if cell.method == Method::Dp {
+                    Budget::Epochs { epochs: config.end_to_end_epochs, max_steps: config.end_to_end_steps }
+                } else {
+                    Budget::Epochs { epochs: config.train_epochs, max_steps: config.train_steps }
+                },
+                validation_episodes: config.validation_demos,
+                patience: config.patience,
                 batch: config.train_batch,
                 lr: config.train_lr,
                 seed: config.seed,
@@ -292,13 +305,15 @@ mod tests {
             plan.policy_of(&cell)
         };
         assert_ne!(of(Method::Dp), of(Method::DpState), "the oracle and DP, both without encoder, differ");
-        let steps = |method| match plan.artifact(&of(method)) {
-            Ok(Artifact::Policy(key)) => key.steps,
+        let budget = |method| match plan.artifact(&of(method)) {
+            Ok(Artifact::Policy(key)) => key.budget,
             other => panic!("{method} has no policy: {other:?}"),
         };
-        assert_eq!(steps(Method::Dp), config.end_to_end_steps, "DP trains its CNNs end to end");
-        assert_eq!(steps(Method::DpJif), config.train_steps);
-        assert_eq!(steps(Method::DpState), config.train_steps);
+        let end_to_end = Budget::Epochs { epochs: config.end_to_end_epochs, max_steps: config.end_to_end_steps };
+        assert_eq!(budget(Method::Dp), end_to_end, "DP trains its CNNs end to end");
+        let cached = Budget::Epochs { epochs: config.train_epochs, max_steps: config.train_steps };
+        assert_eq!(budget(Method::DpJif), cached);
+        assert_eq!(budget(Method::DpState), cached);
         let cell = plan.cells.iter().find(|c| c.method == Method::DpJif).expect("a DP + JIF cell");
         let lineage = plan.lineage(&plan.policy_of(cell)).expect("lineage");
         // Every artifact comes after the artifacts it is made from.

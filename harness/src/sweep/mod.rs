@@ -6,7 +6,7 @@
 pub mod config;
 mod grid;
 mod latents;
-mod plots;
+pub(crate) mod plots;
 pub mod report;
 
 use crate::eval::{EvalPlan, Trial, evaluate};
@@ -107,6 +107,8 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 &d.seed.to_string(),
                 "--image-size",
                 &d.image_size.to_string(),
+                "--retry-share",
+                &d.retry_share.to_string(),
                 "--threads",
                 &threads,
                 "--out",
@@ -151,13 +153,15 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 preset: if p.model == ModelSize::Paper { ModelPreset::Paper } else { ModelPreset::Small },
                 tactile: p.tactile,
                 action_targets: p.action_targets,
-                steps: p.steps,
+                budget: p.budget,
+                validation_episodes: p.validation_episodes,
+                patience: p.patience,
                 batch: p.batch,
                 lr: p.lr,
                 seed: p.seed,
-                checkpoint_every: (p.steps / 4).max(1),
+                checkpoints: 4,
             };
-            train(&train_plan, &data, p.demos, &dir, &format!("train {}", p.label))
+            train(&train_plan, &data, p.demos, &dir, &format!("train {}", p.label)).map(|_| ())
         }
     }
 }
@@ -285,6 +289,7 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
                 object: cell.object,
                 trials: config.trials,
                 seed: config.seed,
+                domain: scenarios::SeedDomain::Eval,
                 gifs: config.gifs_per_cell,
                 gif_dir: (config.gifs_per_cell > 0).then(|| out.join("gifs").join(cell.id())),
                 threads: config.threads,

@@ -180,3 +180,66 @@ pub fn write_scatter(path: &Path, panels: &[ScatterPanel]) -> Result<()> {
     scenarios::write_atomically(path, &image.to_png())?;
     Ok(())
 }
+
+/// A chart of lines over training steps, with a log-scaled y axis (losses and errors).
+#[derive(Debug, Clone)]
+pub struct LinePanel {
+    pub title: String,
+    pub y_label: String,
+    /// Named lines of `(step, value)` points; values must be positive to be drawn.
+    pub lines: Vec<(String, Vec<(f64, f64)>)>,
+}
+
+/// Line charts side by side, as a PNG.
+pub fn write_lines(path: &Path, panels: &[LinePanel]) -> Result<()> {
+    register_font();
+    let (w, h) = (520 * panels.len().max(1) as u32, 400);
+    let mut pixels = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, (w, h)).into_drawing_area();
+        let err = |e: DrawingAreaErrorKind<_>| anyhow!("drawing a plot: {e}");
+        root.fill(&WHITE).map_err(err)?;
+        for (area, panel) in root.split_evenly((1, panels.len().max(1))).iter().zip(panels) {
+            let points = || panel.lines.iter().flat_map(|l| l.1.iter()).filter(|p| p.1 > 0.0 && p.1.is_finite());
+            let x1 = points().map(|p| p.0).fold(1.0, f64::max);
+            let (y0, y1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+            let (y0, y1) = if y0.is_finite() { (y0 * 0.8, y1 * 1.25) } else { (0.1, 1.0) };
+            let mut chart = ChartBuilder::on(area)
+                .caption(&panel.title, ("sans-serif", 18))
+                .margin(12)
+                .x_label_area_size(36)
+                .y_label_area_size(56)
+                .build_cartesian_2d(0.0..x1, (y0..y1).log_scale())
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .x_desc("optimiser step")
+                .y_desc(&panel.y_label)
+                .y_label_formatter(&|y| format!("{y:.3}"))
+                .label_style(("sans-serif", 12))
+                .draw()
+                .map_err(err)?;
+            for (i, (name, line)) in panel.lines.iter().enumerate() {
+                let colour = COLOURS[i % COLOURS.len()];
+                let line: Vec<(f64, f64)> = line.iter().copied().filter(|p| p.1 > 0.0 && p.1.is_finite()).collect();
+                chart
+                    .draw_series(LineSeries::new(line, colour.stroke_width(2)))
+                    .map_err(err)?
+                    .label(name)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 13))
+                .draw()
+                .map_err(err)?;
+        }
+        root.present().map_err(err)?;
+    }
+    let image = sim::RgbImage { width: w as usize, height: h as usize, pixels };
+    scenarios::write_atomically(path, &image.to_png())?;
+    Ok(())
+}
