@@ -364,7 +364,7 @@ def main():
     ustate = adam_state(up)
     alphas = jnp.cos((jnp.arange(101) / 100 + 0.008) / 1.008 * jnp.pi / 2) ** 2
     alphas_cumprod = alphas[1:] / alphas[0]
-    obs, actions = normal(64, cond_dim), jnp.asarray(rng.uniform(-1, 1, (64, 8, 5)), jnp.float32)
+    obs, actions = normal(64, cond_dim), jnp.asarray(rng.uniform(-1, 1, (64, 16, 5)), jnp.float32)
 
     def policy_loss(p, key):
         k1, k2 = jax.random.split(key)
@@ -380,6 +380,10 @@ def main():
         return adamw(p, grads, state, 1e-4)
 
     uholder = [up, ustate, jax.random.PRNGKey(0)]
+    # XLA's count of the step's floating-point operations, for GFLOP/s against the CPU's peak.
+    cost = policy_step.lower(up, ustate, jax.random.PRNGKey(0)).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    print(f"# policy_step flops {int(cost.get('flops', 0))}", flush=True)
 
     def run_policy():
         uholder[2], key = jax.random.split(uholder[2])

@@ -29,6 +29,10 @@ pub struct EvalArgs {
     /// evaluation domain's, which only report results.
     #[arg(long)]
     validation: bool,
+    /// Actions executed of each predicted chunk before sampling the next (default: the policy's
+    /// own, 8 of 16).
+    #[arg(long)]
+    actions_executed: Option<usize>,
     /// Rollout GIFs written for the first N trials.
     #[arg(long, default_value_t = 2)]
     gifs: u64,
@@ -69,6 +73,8 @@ pub struct EvalPlan {
     pub seed: u64,
     /// `Eval` to report, `Validation` to choose hyperparameters.
     pub domain: SeedDomain,
+    /// Overrides the policy's actions executed per chunk.
+    pub actions_executed: Option<usize>,
     /// Trials whose rollout is written as `trial_<i>.gif` into `gif_dir`.
     pub gifs: u64,
     pub gif_dir: Option<PathBuf>,
@@ -89,6 +95,9 @@ fn frame_of(observation: &Observation, norm: &TactileNorm) -> (Vec<u8>, Vec<f32>
 /// Runs `trials` (their indices) with one simulator and one policy copy.
 fn run_trials(plan: &EvalPlan, trials: &[u64], bar: &ProgressBar) -> Result<Vec<Trial>> {
     let mut runner = PolicyRunner::load(&policy_file(&plan.policy))?;
+    if let Some(count) = plan.actions_executed {
+        runner.set_actions_executed(count).context("--actions-executed")?;
+    }
     let (height, width) = runner.config().image_size;
     let norm = runner.config().stats.tactile.clone();
     let targets = runner.config().action_targets;
@@ -204,6 +213,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         trials: args.trials,
         seed: args.seed,
         domain: if args.validation { SeedDomain::Validation } else { SeedDomain::Eval },
+        actions_executed: args.actions_executed,
         gifs: args.gifs,
         gif_dir: Some(args.out.clone()),
         threads,

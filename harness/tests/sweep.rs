@@ -65,7 +65,7 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     // The sweep restarts itself with one candle thread (its workers must not share candle's pool)
     // and rayon's thread count spelled out (else candle counts the cores before every product).
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let settings = format!("each on one thread (CANDLE_NUM_THREADS=1, RAYON_NUM_THREADS={threads})");
+    let settings = format!("the cores shared among them (CANDLE_NUM_THREADS=1, RAYON_NUM_THREADS={threads})");
     assert!(report.contains(&settings), "{report}");
     let svg = read(&straight.join("success_vs_demos.svg"));
     assert!(svg.contains("DP + JIF") && svg.contains("robot demos"), "the legend and axis are text in the SVG");
@@ -146,4 +146,24 @@ fn bad_configs_are_refused_before_any_work() {
     }
     let err = harness(&["sweep", "--preset", "smoke", "--shard", "2/2", "--out", "unused"]).expect_err("bad shard");
     assert!(err.contains("below the count"), "{err}");
+}
+
+#[test]
+fn the_learning_check_fails_on_an_under_trained_policy() {
+    // CI's learning check with the oracle's training cut from its epoch budget to 20 steps: a
+    // policy that has not learned the grasp, which the comparison with the baseline must catch.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let config = read(&root.join(".ci/learning.toml"));
+    assert!(config.contains("train_steps = 20000"), "{config}");
+    let tmp = tempfile::tempdir().expect("dir");
+    let planted = tmp.path().join("under_trained.toml");
+    std::fs::write(&planted, config.replace("train_steps = 20000", "train_steps = 20")).expect("write");
+    let (out, cache) = (tmp.path().join("out"), tmp.path().join("cache"));
+    let mut sweep = Command::new(env!("CARGO_BIN_EXE_harness"));
+    sweep.arg("sweep").arg("--config").arg(&planted).arg("--out").arg(&out).arg("--cache").arg(&cache);
+    succeeds(sweep.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped()));
+    let baseline = root.join("reports/baseline/learning");
+    let err = harness(&["compare", baseline.to_str().expect("utf-8"), out.to_str().expect("utf-8")])
+        .expect_err("a regression");
+    assert!(err.contains("1 regression(s)") && err.contains("dp_state"), "{err}");
 }

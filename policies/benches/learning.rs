@@ -3,7 +3,7 @@
 //!
 //! - `cnn_step`: the reference, a 4-layer stride-2 CNN (32-64-128-128 channels) on
 //!   64 x 64 x 3 images, batch 64, one AdamW step;
-//! - `policy_step`: one training step of the small diffusion policy (U-Net 32-64-128, K = 8,
+//! - `policy_step`: one training step of the small diffusion policy (U-Net 32-64-128, K = 16,
 //!   H = 2, 69 observation features), batch 64;
 //! - `ddim10_chunk`: DDIM with 10 steps for one action chunk, batch 1;
 //! - `jif_step`: one JIF pre-training step of the small ViTacT on 32 x 32 images, batch 16 (its
@@ -114,7 +114,7 @@ fn policy(dev: &Device) -> policies::Result<(DiffusionPolicy, AdamW, Tensor, Ten
     let policy = DiffusionPolicy::new(PolicyConfig::small(69, 5), 0, dev)?;
     let optimizer = AdamW::new(policy.params.clone(), AdamWConfig::default());
     let obs = rng.normal_tensor((64, 2, 69), 0.0, 1.0, dev)?;
-    let actions = rng.uniform_tensor((64, 8, 5), -1.0, 1.0, dev)?;
+    let actions = rng.uniform_tensor((64, 16, 5), -1.0, 1.0, dev)?;
     Ok((policy, optimizer, obs, actions, rng))
 }
 

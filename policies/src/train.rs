@@ -691,6 +691,17 @@ impl PolicyRunner {
         &self.config
     }
 
+    /// Executes `count` actions of each chunk instead of the trained config's `actions_executed`
+    /// (receding horizon is a choice at run time; the network is the same).
+    pub fn set_actions_executed(&mut self, count: usize) -> Result<()> {
+        let k = self.config.policy.action_horizon;
+        if count == 0 || count > k {
+            return Err(PolicyError::Config(format!("actions executed per chunk {count} must be in 1..={k}")));
+        }
+        self.config.policy.actions_executed = count;
+        Ok(())
+    }
+
     /// Action chunks sampled since the last reset: one per `actions_executed` actions.
     pub fn chunks_sampled(&self) -> u64 {
         self.chunks

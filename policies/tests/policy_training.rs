@@ -312,3 +312,17 @@ fn validation_scores_held_out_episodes_and_a_plateau_ends_training() {
     let err = train_policy(&cfg, &overlapping, None, &tmp.path().join("bad"), |_| {}).expect_err("overlap");
     assert!(err.to_string().contains("shares frames with a training episode"), "{err}");
 }
+
+#[test]
+fn the_two_halves_of_a_batch_give_the_same_policy_on_one_thread_or_two() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let frames = Grey::new();
+    let cfg = config(baseline(), &frames);
+    let trained = |threads: usize| {
+        let out = tmp.path().join(format!("threads{threads}"));
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+        pool.install(|| train_policy(&cfg, &split(&frames), None, &out, |_| {})).expect("train");
+        (weights(&out.join("policy.safetensors")), std::fs::read_to_string(out.join("losses.csv")).expect("log"))
+    };
+    assert_eq!(trained(1), trained(2));
+}

@@ -193,6 +193,7 @@ impl SweepConfig {
                 pretrain_steps: 20_000,
                 pretrain_batch: 64,
                 train_steps: 20_000,
+                end_to_end_epochs: crate::train::DEFAULT_EPOCHS,
                 end_to_end_steps: 20_000,
                 train_batch: 64,
                 train_lr: 1e-4,

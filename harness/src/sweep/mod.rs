@@ -167,9 +167,9 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
 }
 
 /// Makes `items` on `workers` threads, each running one artifact at a time on a rayon pool of its
-/// own with one thread. The CPU presets' networks are small: a policy's training step is slower on
-/// two threads than on one, so two artifacts at once keep both cores busy where one would not.
-/// Each artifact's result does not depend on the threads it ran on. After a failure no further
+/// own, the cores shared out among the workers (one each when there are as many items as cores).
+/// The CPU presets' networks are small, so artifacts side by side keep the cores busier than one
+/// artifact on all of them. Each artifact's result does not depend on the threads it ran on. After a failure no further
 /// artifact is started, and the first error is returned.
 fn make_side_by_side<T: Sync>(
     items: &[T],
@@ -180,8 +180,10 @@ fn make_side_by_side<T: Sync>(
 ) -> Result<()> {
     let next = AtomicUsize::new(0);
     let failed = AtomicBool::new(false);
+    let workers = workers.clamp(1, items.len().max(1));
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let work = || -> Result<()> {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+        let pool = rayon::ThreadPoolBuilder::new().num_threads((cores / workers).max(1)).build()?;
         while !failed.load(Ordering::SeqCst) {
             let Some(artifact) = items.get(next.fetch_add(1, Ordering::SeqCst)) else { break };
             bar.set_message(label(artifact));
@@ -194,7 +196,7 @@ fn make_side_by_side<T: Sync>(
         Ok(())
     };
     std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..workers.clamp(1, items.len().max(1))).map(|_| scope.spawn(work)).collect();
+        let handles: Vec<_> = (0..workers).map(|_| scope.spawn(work)).collect();
         handles
             .into_iter()
             .try_for_each(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a sweep worker panicked"))))
@@ -290,6 +292,7 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
                 trials: config.trials,
                 seed: config.seed,
                 domain: scenarios::SeedDomain::Eval,
+                actions_executed: None,
                 gifs: config.gifs_per_cell,
                 gif_dir: (config.gifs_per_cell > 0).then(|| out.join("gifs").join(cell.id())),
                 threads: config.threads,

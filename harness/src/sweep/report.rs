@@ -241,7 +241,7 @@ fn report_md(
         md,
         "JIF bench {} (candle 0.11.1, MuJoCo 3.17.0). {} cells, {} trials each; evaluation seeds are \
          `episode_seed(eval, {}, object, trial)`, disjoint from demo and training seeds; every row of \
-         trials.csv records its seed. {} artifacts or trials at a time, each on one thread \
+         trials.csv records its seed. {} artifacts or trials at a time, the cores shared among them \
          (CANDLE_NUM_THREADS={}, RAYON_NUM_THREADS={}).\n",
         env!("CARGO_PKG_VERSION"),
         cells.len(),
