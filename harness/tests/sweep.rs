@@ -161,7 +161,8 @@ fn the_learning_check_fails_on_an_under_trained_policy() {
     let (out, cache) = (tmp.path().join("out"), tmp.path().join("cache"));
     let mut sweep = Command::new(env!("CARGO_BIN_EXE_harness"));
     sweep.arg("sweep").arg("--config").arg(&planted).arg("--out").arg(&out).arg("--cache").arg(&cache);
-    succeeds(sweep.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped()));
+    sweep.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped());
+    succeeds(sweep);
     let baseline = root.join("reports/baseline/learning");
     let err = harness(&["compare", baseline.to_str().expect("utf-8"), out.to_str().expect("utf-8")])
         .expect_err("a regression");
