@@ -122,57 +122,80 @@ pub type ScatterPanel = (String, Vec<(String, Vec<(f64, f64)>)>);
 
 /// A scatter plot of labelled 2D points, one colour per label, as a PNG.
 pub fn write_scatter(path: &Path, panels: &[ScatterPanel]) -> Result<()> {
+    let palette: [RGBColor; 8] = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(214, 39, 40),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(127, 127, 127),
+    ];
+    write_png_panels(path, (560, 480), panels, |area, (title, groups)| {
+        let err = |e: DrawingAreaErrorKind<_>| anyhow!("drawing a plot: {e}");
+        let all = groups.iter().flat_map(|g| g.1.iter());
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        for &(x, y) in all {
+            (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+        }
+        if !x0.is_finite() {
+            (x0, x1, y0, y1) = (-1.0, 1.0, -1.0, 1.0);
+        }
+        let (mx, my) = (((x1 - x0) * 0.08).max(1e-6), ((y1 - y0) * 0.08).max(1e-6));
+        let mut chart = ChartBuilder::on(area)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(30)
+            .y_label_area_size(40)
+            .build_cartesian_2d(x0 - mx..x1 + mx, y0 - my..y1 + my)
+            .map_err(err)?;
+        chart.configure_mesh().x_desc("PC 1").y_desc("PC 2").label_style(("sans-serif", 12)).draw().map_err(err)?;
+        for (i, (label, points)) in groups.iter().enumerate() {
+            let colour = palette[i % palette.len()];
+            chart
+                .draw_series(points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+                .map_err(err)?
+                .label(label)
+                .legend(move |(x, y)| Circle::new((x + 6, y), 4, colour.filled()));
+        }
+        draw_legend(&mut chart)
+    })
+}
+
+/// The series' labels in the upper right corner.
+fn draw_legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(|e| anyhow!("drawing a plot: {e}"))
+}
+
+/// Panels side by side, each `size` pixels and drawn by `draw`, as a PNG.
+fn write_png_panels<P>(
+    path: &Path,
+    (w, h): (u32, u32),
+    panels: &[P],
+    draw: impl Fn(&DrawingArea<BitMapBackend, Shift>, &P) -> Result<()>,
+) -> Result<()> {
     register_font();
-    let (w, h) = (560 * panels.len().max(1) as u32, 480);
+    let w = w * panels.len().max(1) as u32;
     let mut pixels = vec![0u8; (w * h * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut pixels, (w, h)).into_drawing_area();
         let err = |e: DrawingAreaErrorKind<_>| anyhow!("drawing a plot: {e}");
         root.fill(&WHITE).map_err(err)?;
-        let palette: [RGBColor; 8] = [
-            RGBColor(31, 119, 180),
-            RGBColor(255, 127, 14),
-            RGBColor(44, 160, 44),
-            RGBColor(214, 39, 40),
-            RGBColor(148, 103, 189),
-            RGBColor(140, 86, 75),
-            RGBColor(227, 119, 194),
-            RGBColor(127, 127, 127),
-        ];
-        for (area, (title, groups)) in root.split_evenly((1, panels.len().max(1))).iter().zip(panels) {
-            let all = groups.iter().flat_map(|g| g.1.iter());
-            let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-            for &(x, y) in all {
-                (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
-            }
-            if !x0.is_finite() {
-                (x0, x1, y0, y1) = (-1.0, 1.0, -1.0, 1.0);
-            }
-            let (mx, my) = (((x1 - x0) * 0.08).max(1e-6), ((y1 - y0) * 0.08).max(1e-6));
-            let mut chart = ChartBuilder::on(area)
-                .caption(title, ("sans-serif", 20))
-                .margin(12)
-                .x_label_area_size(30)
-                .y_label_area_size(40)
-                .build_cartesian_2d(x0 - mx..x1 + mx, y0 - my..y1 + my)
-                .map_err(err)?;
-            chart.configure_mesh().x_desc("PC 1").y_desc("PC 2").label_style(("sans-serif", 12)).draw().map_err(err)?;
-            for (i, (label, points)) in groups.iter().enumerate() {
-                let colour = palette[i % palette.len()];
-                chart
-                    .draw_series(points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
-                    .map_err(err)?
-                    .label(label)
-                    .legend(move |(x, y)| Circle::new((x + 6, y), 4, colour.filled()));
-            }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 13))
-                .draw()
-                .map_err(err)?;
+        for (area, panel) in root.split_evenly((1, panels.len().max(1))).iter().zip(panels) {
+            draw(area, panel)?;
         }
         root.present().map_err(err)?;
     }
@@ -192,54 +215,36 @@ pub struct LinePanel {
 
 /// Line charts side by side, as a PNG.
 pub fn write_lines(path: &Path, panels: &[LinePanel]) -> Result<()> {
-    register_font();
-    let (w, h) = (520 * panels.len().max(1) as u32, 400);
-    let mut pixels = vec![0u8; (w * h * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut pixels, (w, h)).into_drawing_area();
+    write_png_panels(path, (520, 400), panels, |area, panel| {
         let err = |e: DrawingAreaErrorKind<_>| anyhow!("drawing a plot: {e}");
-        root.fill(&WHITE).map_err(err)?;
-        for (area, panel) in root.split_evenly((1, panels.len().max(1))).iter().zip(panels) {
-            let points = || panel.lines.iter().flat_map(|l| l.1.iter()).filter(|p| p.1 > 0.0 && p.1.is_finite());
-            let x1 = points().map(|p| p.0).fold(1.0, f64::max);
-            let (y0, y1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
-            let (y0, y1) = if y0.is_finite() { (y0 * 0.8, y1 * 1.25) } else { (0.1, 1.0) };
-            let mut chart = ChartBuilder::on(area)
-                .caption(&panel.title, ("sans-serif", 18))
-                .margin(12)
-                .x_label_area_size(36)
-                .y_label_area_size(56)
-                .build_cartesian_2d(0.0..x1, (y0..y1).log_scale())
-                .map_err(err)?;
+        let points = || panel.lines.iter().flat_map(|l| l.1.iter()).filter(|p| p.1 > 0.0 && p.1.is_finite());
+        let x1 = points().map(|p| p.0).fold(1.0, f64::max);
+        let (y0, y1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+        let (y0, y1) = if y0.is_finite() { (y0 * 0.8, y1 * 1.25) } else { (0.1, 1.0) };
+        let mut chart = ChartBuilder::on(area)
+            .caption(&panel.title, ("sans-serif", 18))
+            .margin(12)
+            .x_label_area_size(36)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0.0..x1, (y0..y1).log_scale())
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("optimiser step")
+            .y_desc(&panel.y_label)
+            .y_label_formatter(&|y| format!("{y:.3}"))
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(err)?;
+        for (i, (name, line)) in panel.lines.iter().enumerate() {
+            let colour = COLOURS[i % COLOURS.len()];
+            let line: Vec<(f64, f64)> = line.iter().copied().filter(|p| p.1 > 0.0 && p.1.is_finite()).collect();
             chart
-                .configure_mesh()
-                .x_desc("optimiser step")
-                .y_desc(&panel.y_label)
-                .y_label_formatter(&|y| format!("{y:.3}"))
-                .label_style(("sans-serif", 12))
-                .draw()
-                .map_err(err)?;
-            for (i, (name, line)) in panel.lines.iter().enumerate() {
-                let colour = COLOURS[i % COLOURS.len()];
-                let line: Vec<(f64, f64)> = line.iter().copied().filter(|p| p.1 > 0.0 && p.1.is_finite()).collect();
-                chart
-                    .draw_series(LineSeries::new(line, colour.stroke_width(2)))
-                    .map_err(err)?
-                    .label(name)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
-            }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 13))
-                .draw()
-                .map_err(err)?;
+                .draw_series(LineSeries::new(line, colour.stroke_width(2)))
+                .map_err(err)?
+                .label(name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
         }
-        root.present().map_err(err)?;
-    }
-    let image = sim::RgbImage { width: w as usize, height: h as usize, pixels };
-    scenarios::write_atomically(path, &image.to_png())?;
-    Ok(())
+        draw_legend(&mut chart)
+    })
 }
