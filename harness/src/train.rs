@@ -429,6 +429,23 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_epoch_budget_scales_with_the_data_and_is_capped() {
+        let budget = Budget::Epochs { epochs: 300, max_steps: 20_000 };
+        // 50 demos of about 35 frames: 300 passes at batch 64.
+        assert_eq!(budget.steps(1742, 64).expect("steps"), 8166);
+        assert_eq!(budget.steps(174, 64).expect("steps"), 816, "a tenth of the data, a tenth of the steps");
+        assert_eq!(budget.steps(10_000, 64).expect("steps"), 20_000, "capped");
+        assert_eq!(Budget::Steps(7).steps(10_000, 64).expect("steps"), 7);
+        for zero in
+            [Budget::Steps(0), Budget::Epochs { epochs: 0, max_steps: 5 }, Budget::Epochs { epochs: 5, max_steps: 0 }]
+        {
+            assert!(zero.steps(100, 64).expect_err("zero").to_string().contains("must be positive"));
+        }
+        let err = Budget::Epochs { epochs: u64::MAX, max_steps: 5 }.steps(100, 64).expect_err("overflow");
+        assert!(err.to_string().contains("overflows"), "{err}");
+    }
+
+    #[test]
     fn oracle_features_encode_the_yaw_by_its_double_angle() {
         let f = oracle_features(&[0.1, -0.2, 0.03, std::f32::consts::FRAC_PI_4, 0.5, 0.6]);
         let expected = [0.1, -0.2, 0.03, 0.0, 1.0, 0.5, 0.6];
