@@ -26,15 +26,30 @@ fn read_summary(path: &Path) -> Result<BTreeMap<String, Tally>> {
         bail!("{} is not a sweep summary (unexpected header)", file.display());
     }
     let mut cells = BTreeMap::new();
+    let mut first_line = BTreeMap::new();
     for (n, line) in lines.enumerate() {
+        let at = format!("{} line {}", file.display(), n + 2);
         let fields: Vec<&str> = line.split(',').collect();
         let parsed = (fields.len() == 10)
             .then(|| Some((fields[5].parse::<u32>().ok()?, fields[6].parse::<u32>().ok()?)))
             .flatten();
         let Some((successes, trials)) = parsed else {
-            bail!("{} line {}: malformed row `{line}`", file.display(), n + 2);
+            bail!("{at}: malformed row `{line}`");
         };
-        cells.insert(fields[..5].join(","), Tally::new(successes, trials));
+        let key = fields[..5].join(",");
+        if trials == 0 {
+            bail!("{at}: cell {key} has no trials");
+        }
+        if successes > trials {
+            bail!("{at}: cell {key} has {successes} successes in {trials} trials");
+        }
+        if let Some(first) = first_line.insert(key.clone(), n + 2) {
+            bail!("{at}: cell {key} appears again (first on line {first})");
+        }
+        cells.insert(key, Tally::new(successes, trials));
+    }
+    if cells.is_empty() {
+        bail!("{} holds no cells: nothing to compare", file.display());
     }
     Ok(cells)
 }
@@ -75,4 +90,43 @@ pub fn run(args: CompareArgs) -> Result<()> {
     }
     println!("no cell regressed at alpha {}", args.alpha);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn summary(rows: &[&str]) -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::tempdir().expect("dir");
+        let path = dir.path().join("summary.csv");
+        let mut text = format!("{}\n", crate::sweep::report::SUMMARY_HEADER);
+        for row in rows {
+            text.push_str(row);
+            text.push('\n');
+        }
+        std::fs::write(&path, text).expect("write");
+        (dir, path)
+    }
+
+    #[test]
+    fn summaries_that_cannot_be_compared_are_refused_by_line() {
+        let err = |rows: &[&str]| {
+            let (_dir, path) = summary(rows);
+            read_summary(&path).expect_err("refused").to_string()
+        };
+        let row = |s: u32, t: u32| format!("dp,0,grasp,eggplant,50,{s},{t},0.5,0.1,0.9");
+        assert!(err(&[]).contains("holds no cells"));
+        assert!(err(&[&row(0, 0)]).contains("line 2: cell dp,0,grasp,eggplant,50 has no trials"));
+        assert!(err(&[&row(16, 15)]).contains("has 16 successes in 15 trials"));
+        assert!(
+            err(&[&row(15, 15), &row(0, 15)])
+                .contains("line 3: cell dp,0,grasp,eggplant,50 appears again (first on line 2)")
+        );
+        assert!(err(&["dp,0,grasp"]).contains("malformed row"));
+        // Counts at the limit of the format still compare, without overflow.
+        let (_dir, path) = summary(&[&row(u32::MAX, u32::MAX)]);
+        let cells = read_summary(&path).expect("largest counts");
+        let tally = cells.values().next().copied().expect("a cell");
+        assert_eq!(drop_p_value(tally, tally), 1.0);
+    }
 }

@@ -55,6 +55,9 @@ pub struct DemosArgs {
     out: Option<PathBuf>,
 }
 
+/// The most episodes per object a dataset may hold (the paper uses 1000).
+pub const MAX_PER_OBJECT: usize = 1_000_000;
+
 /// The share of demonstrations with a missed first grasp that `harness demos` and the sweep make.
 pub const DEFAULT_RETRY_SHARE: f64 = 0.25;
 
@@ -68,11 +71,17 @@ pub fn run(args: DemosArgs) -> Result<()> {
     } else {
         args.objects.split(',').map(|o| o.trim().parse::<Object>()).collect::<Result<_, _>>()?
     };
-    for &object in &objects {
+    for (i, &object) in objects.iter().enumerate() {
         args.task.check_object(object)?;
+        if objects[..i].contains(&object) {
+            bail!("--objects names {object} twice");
+        }
     }
     if args.per_object == 0 || args.episodes_per_file == 0 {
         bail!("--per-object and --episodes-per-file must be at least 1");
+    }
+    if args.per_object > MAX_PER_OBJECT {
+        bail!("--per-object {} must be at most {MAX_PER_OBJECT}", args.per_object);
     }
     let sim_config = SimConfig { image_width: args.image_size, image_height: args.image_size, ..SimConfig::default() };
     sim_config.validate()?;

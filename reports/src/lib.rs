@@ -52,7 +52,7 @@ pub fn drop_p_value(base: Tally, new: Tally) -> f64 {
         return 1.0;
     }
     let (n1, n2) = (f64::from(base.trials), f64::from(new.trials));
-    let pooled = f64::from(base.successes + new.successes) / (n1 + n2);
+    let pooled = (f64::from(base.successes) + f64::from(new.successes)) / (n1 + n2);
     let se = (pooled * (1.0 - pooled) * (1.0 / n1 + 1.0 / n2)).sqrt();
     if se == 0.0 {
         // Both all-success or both all-failure: no evidence of a drop.

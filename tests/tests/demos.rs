@@ -83,3 +83,20 @@ fn a_human_dataset_has_no_actions_and_opens_in_pyarrow() {
     assert!(output.status.success(), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
     assert!(stdout.contains("action column: no"), "{stdout}");
 }
+
+#[test]
+fn bad_demo_requests_are_refused_before_anything_is_written() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let out = tmp.path().join("d");
+    let demos = |extra: &[&str]| {
+        let mut args = vec!["demos", "--style", "teleop", "--out", out.to_str().expect("utf-8")];
+        args.extend_from_slice(extra);
+        run(&args).expect_err("refused")
+    };
+    assert!(demos(&["--objects", "eggplant,eggplant"]).contains("--objects names eggplant twice"));
+    assert!(
+        demos(&["--per-object", "18446744073709551615"]).contains("--per-object 18446744073709551615 must be at most")
+    );
+    assert!(demos(&["--retry-share", "1.5"]).contains("retry share 1.5 must be in [0, 1]"));
+    assert!(!out.exists(), "nothing written");
+}

@@ -276,6 +276,39 @@ impl SweepConfig {
         if self.objects.is_empty() {
             bail!("config `objects` is empty");
         }
+        fn twice<T: PartialEq + fmt::Debug>(name: &str, list: &[T]) -> Result<()> {
+            match list.iter().enumerate().find(|(i, x)| list[..*i].contains(x)) {
+                Some((_, x)) => bail!("config `{name}` lists {x:?} twice"),
+                None => Ok(()),
+            }
+        }
+        twice("objects", &self.objects)?;
+        twice("methods", &self.methods)?;
+        twice("robot_demos", &self.robot_demos)?;
+        twice("ablation_demos", &self.ablation_demos)?;
+        let bounded = [
+            ("human_demos_per_object", self.human_demos_per_object as u64, crate::demos::MAX_PER_OBJECT as u64),
+            ("human_peg_demos", self.human_peg_demos as u64, crate::demos::MAX_PER_OBJECT as u64),
+            ("trials", self.trials, 1_000_000),
+            ("pretrain_steps", self.pretrain_steps, 100_000_000),
+            ("train_epochs", self.train_epochs, 1_000_000),
+            ("train_steps", self.train_steps, 100_000_000),
+            ("end_to_end_epochs", self.end_to_end_epochs, 1_000_000),
+            ("end_to_end_steps", self.end_to_end_steps, 100_000_000),
+            ("pretrain_batch", self.pretrain_batch as u64, 65_536),
+            ("train_batch", self.train_batch as u64, 65_536),
+            ("threads", self.threads as u64, 4096),
+            ("validation_demos", self.validation_demos as u64, 10_000),
+        ];
+        for (name, value, max) in bounded {
+            if value > max {
+                bail!("config `{name}` {value} must be at most {max}");
+            }
+        }
+        let counts = self.robot_demos.iter().chain(&self.ablation_demos).chain([&self.generalization_demos]);
+        if let Some(count) = counts.copied().find(|&c| c > crate::demos::MAX_PER_OBJECT) {
+            bail!("config robot demo count {count} must be at most {}", crate::demos::MAX_PER_OBJECT);
+        }
         for &object in &self.objects {
             if Task::Grasp.check_object(object).is_err() {
                 bail!("config `objects`: {object} is not a grasp object");
@@ -329,5 +362,10 @@ mod tests {
         assert!(err("image_size = 1024").contains("image_size"));
         assert!(err("robot_demos = [0]").contains("robot_demos"));
         assert!(err("trials = \"many\"").contains("trials"));
+        assert!(err("objects = [\"eggplant\", \"eggplant\"]").contains("`objects` lists Eggplant twice"));
+        assert!(err("robot_demos = [5, 5]").contains("`robot_demos` lists 5 twice"));
+        assert!(err("trials = 9223372036854775807").contains("`trials` 9223372036854775807 must be at most"));
+        assert!(err("human_demos_per_object = 9223372036854775807").contains("human_demos_per_object"));
+        assert!(err("robot_demos = [9223372036854775807]").contains("must be at most"));
     }
 }
