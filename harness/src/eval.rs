@@ -43,6 +43,9 @@ pub struct EvalArgs {
     out: PathBuf,
 }
 
+/// The most trials one evaluation runs.
+pub const MAX_TRIALS: u64 = 1_000_000;
+
 /// One closed-loop trial.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Trial {
@@ -152,8 +155,8 @@ fn run_trials(plan: &EvalPlan, trials: &[u64], bar: &ProgressBar) -> Result<Vec<
 
 /// Evaluates the plan's trials on `plan.threads` threads; rows come back in trial order.
 pub fn evaluate(plan: &EvalPlan, bar: &ProgressBar) -> Result<Vec<Trial>> {
-    if plan.trials == 0 {
-        bail!("--trials must be at least 1");
+    if plan.trials == 0 || plan.trials > MAX_TRIALS {
+        bail!("--trials {} must be in 1..={MAX_TRIALS}", plan.trials);
     }
     plan.task.check_object(plan.object)?;
     if let Some(dir) = &plan.gif_dir {

@@ -250,7 +250,7 @@ impl SweepConfig {
         if self.pretrain_batch < 2 {
             bail!("config `pretrain_batch` must be at least 2 (contrastive and covariance terms need pairs)");
         }
-        if self.human_demos_per_object * self.objects.len() < 2 {
+        if self.human_demos_per_object.saturating_mul(self.objects.len()) < 2 {
             bail!("config `human_demos_per_object` gives fewer than 2 human demos");
         }
         for (name, lr) in [("pretrain_lr", self.pretrain_lr), ("train_lr", self.train_lr)] {
@@ -289,7 +289,7 @@ impl SweepConfig {
         let bounded = [
             ("human_demos_per_object", self.human_demos_per_object as u64, crate::demos::MAX_PER_OBJECT as u64),
             ("human_peg_demos", self.human_peg_demos as u64, crate::demos::MAX_PER_OBJECT as u64),
-            ("trials", self.trials, 1_000_000),
+            ("trials", self.trials, crate::eval::MAX_TRIALS),
             ("pretrain_steps", self.pretrain_steps, 100_000_000),
             ("train_epochs", self.train_epochs, 1_000_000),
             ("train_steps", self.train_steps, 100_000_000),
