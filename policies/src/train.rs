@@ -372,6 +372,12 @@ enum Features<'a> {
 }
 
 impl Features<'_> {
+    /// Whether the features of a frame stay the same while the policy trains (cached latents, or
+    /// no features at all), so that validation can compute them once.
+    fn fixed(&self) -> bool {
+        matches!(self, Self::Cached(_) | Self::Encoded(ObsEncoder::StateOnly))
+    }
+
     fn of(&self, demos: &Demos, frames: &[usize]) -> Result<Option<Tensor>> {
         match self {
             Self::Cached(latents) => {
@@ -494,12 +500,11 @@ pub fn train_policy(
         config.validation.windows,
         &mut Rng::new(config.seed).fork(7),
     )?;
-    // Cached latents and the state do not change while training; a trained encoder's features do.
-    let fixed_features = frozen.is_some() || matches!(encoders, Some((ObsEncoder::StateOnly, _)));
     let validation = match validation_set {
         Some(set) => {
             let targets = gather(&demos.actions, &set.action_frames, c.action_horizon, &config.stats.action)?;
-            let cond = fixed_features
+            let cond = ema_features
+                .fixed()
                 .then(|| ema_features.condition(&policy, demos, &config.stats, &set.obs_frames, &set.tasks))
                 .transpose()?;
             Some((set, cond, targets))
@@ -579,13 +584,12 @@ pub fn train_policy(
         };
         // Two halves of the batch, each with its own forward and backward, side by side when
         // there are two threads: the same arithmetic on one thread or two, in less time on two.
-        let ((value, mut grads), second) = if b >= 2 {
+        let ((mut value, mut grads), second) = if b >= 2 {
             let (first, second) = rayon::join(|| part(0..b / 2), || part(b / 2..b));
             (first?, Some(second?))
         } else {
             (part(0..b)?, None)
         };
-        let mut value = value;
         if let Some((second_value, second_grads)) = second {
             value += second_value;
             for (_, var) in policy.params.vars()? {

@@ -152,14 +152,6 @@ impl ValidationSet {
         }))
     }
 
-    pub fn len(&self) -> usize {
-        self.tasks.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.tasks.is_empty()
-    }
-
     /// Scores the policy's EMA weights given the windows' conditioning `cond` [W, cond_dim] and
     /// their demonstrated action chunks, `actions` normalised [W, K, A] and `raw` in raw units
     /// (the action vector is `[x, y, z, yaw, gripper]`, as targets or as deltas).
