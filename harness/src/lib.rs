@@ -5,6 +5,7 @@ mod demos;
 mod eval;
 mod frames;
 mod pretrain;
+mod probe;
 mod progress;
 mod scene;
 mod sweep;
@@ -32,6 +33,8 @@ enum Command {
     Demos(demos::DemosArgs),
     /// Pre-train the visuo-tactile encoder on demonstrations (JIF or TCL).
     Pretrain(pretrain::PretrainArgs),
+    /// Probe what representations keep: linear read-outs of object and gripper pose, phase, rank.
+    Probe(probe::ProbeArgs),
     /// Train a diffusion policy on robot demos (frozen or fine-tuned encoder, or the DP baseline).
     Train(train::TrainArgs),
     /// Run a trained policy in closed loop at held-out initial states.
@@ -55,6 +58,7 @@ where
         Command::Scene(args) => scene::run(args),
         Command::Demos(args) => demos::run(args),
         Command::Pretrain(args) => pretrain::run(args),
+        Command::Probe(args) => probe::run(args),
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Sweep(args) => sweep::run(args),

@@ -5,6 +5,7 @@ use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
 use datasets::Dataset;
 use policies::encoder::{EncoderConfig, EncoderInput};
+use policies::jif::{Objective, Regularised};
 use policies::pretrain::{Method, PretrainConfig, PretrainData, pretrain};
 use policies::rng::Rng;
 use policies::tcl::TclBatch;
@@ -15,6 +16,21 @@ use std::path::PathBuf;
 enum MethodArg {
     Jif,
     Tcl,
+}
+
+/// Which reading of JIF's loss (see `policies::jif::Objective`).
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum ObjectiveArg {
+    /// The paper's equation as written: covariance of the predictions, raw cosine (collapses).
+    Literal,
+    /// Covariance of the encoder's latents (DynaMo's code), centred cosine, variance floor.
+    AntiCollapse,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum RegularisedArg {
+    Predictions,
+    Latents,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -48,6 +64,24 @@ pub struct PretrainArgs {
     seed: u64,
     #[arg(long, default_value_t = 200)]
     checkpoint_every: u64,
+    /// JIF only: the reading of its loss.
+    #[arg(long, value_enum, default_value = "anti-collapse")]
+    objective: ObjectiveArg,
+    /// JIF only: which latents the covariance regulariser decorrelates (overrides --objective).
+    #[arg(long, value_enum)]
+    regularise: Option<RegularisedArg>,
+    /// JIF only: cosine on batch-centred vectors, true or false (overrides --objective).
+    #[arg(long)]
+    centred_cosine: Option<bool>,
+    /// JIF only: weight of the latent action's KL term, the information bottleneck.
+    #[arg(long)]
+    beta: Option<f64>,
+    /// JIF only: weight of the covariance regulariser.
+    #[arg(long)]
+    lambda: Option<f64>,
+    /// JIF only: weight of the variance floor on the latents (overrides --objective).
+    #[arg(long)]
+    variance_weight: Option<f64>,
     /// Output folder; a run found there with the same config is resumed.
     #[arg(long)]
     out: PathBuf,
@@ -114,6 +148,21 @@ pub fn run(args: PretrainArgs) -> Result<()> {
     // Training seeds live in their own domain, apart from demonstration and evaluation seeds.
     config.seed = scenarios::run_seed(scenarios::SeedDomain::Train, args.seed);
     config.checkpoint_every = args.checkpoint_every;
+    let mut objective = match args.objective {
+        ObjectiveArg::Literal => Objective::literal(),
+        ObjectiveArg::AntiCollapse => Objective::anti_collapse(),
+    };
+    if let Some(regularise) = args.regularise {
+        objective.regularised = match regularise {
+            RegularisedArg::Predictions => Regularised::Predictions,
+            RegularisedArg::Latents => Regularised::Latents,
+        };
+    }
+    objective.centred_cosine = args.centred_cosine.unwrap_or(objective.centred_cosine);
+    objective.variance_weight = args.variance_weight.unwrap_or(objective.variance_weight);
+    config.jif.objective = objective;
+    config.jif.beta = args.beta.unwrap_or(config.jif.beta);
+    config.jif.lambda = args.lambda.unwrap_or(config.jif.lambda);
     config.validate()?;
     let frames = Frames::load(&dataset, dataset.episodes().len())?;
     let label = match args.method {

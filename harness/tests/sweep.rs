@@ -46,6 +46,8 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
         "tactile.svg",
         "tactile.png",
         "latents.png",
+        "probe/probe.json",
+        "probe/probe.png",
         "report.md",
         "config.toml",
         "gifs/dp_jif-notouch-grasp-eggplant-1/trial_0.gif",
@@ -62,6 +64,11 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     assert!(summary.contains("dp_jif,1,peg,peg,2,"), "{summary}");
     let report = read(&straight.join("report.md"));
     assert!(report.contains("68.8%") && report.contains("## Wall time per stage"), "{report}");
+    // The probe table: the references, both encoders and the DP baseline's CNNs, a row each.
+    for name in ["| pixels (PCA 64) |", "| random encoder |", "| JIF |", "| TCL |"] {
+        assert!(report.contains(name), "the probe table has a row {name}: {report}");
+    }
+    assert!(report.contains("| DP's CNNs |") && report.contains("object_x R^2"), "{report}");
     // The sweep restarts itself with one candle thread (its workers must not share candle's pool)
     // and rayon's thread count spelled out (else candle counts the cores before every product).
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());

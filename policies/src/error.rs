@@ -7,6 +7,8 @@ pub enum PolicyError {
     Candle(#[from] candle_core::Error),
     #[error("invalid configuration: {0}")]
     Config(String),
+    #[error("probe: {0}")]
+    Probe(String),
     #[error("input {name} has shape {got:?}, expected {expected}")]
     Shape { name: &'static str, got: Vec<usize>, expected: String },
     #[error("checkpoint {path}: {problem}")]

@@ -6,15 +6,61 @@
 //! sample, KL to N(0, I) weighted by beta); the forward dynamics model f(x_t, z_t) predicts
 //! x_{t+F}. The target comes from an EMA teacher encoder with stop-gradient. Loss: the DynaMo loss
 //! (1 - cosine + lambda * covariance regulariser) plus beta * KL.
+//!
+//! Read literally, the paper's equation regularises the forward model's predictions and compares
+//! raw vectors by cosine: nothing then stops the encoder from mapping every frame to nearly one
+//! point, whose cosine with the teacher's is nearly 1 (a collapse: the latents keep the gripper
+//! and lose the object). [`Objective`] says which reading a run uses; the default is DynaMo's
+//! placement of the regulariser on the encoder's own outputs, cosine on batch-centred vectors
+//! (a frame must be told from the batch's mean to score) and VICReg's variance floor.
 
 use crate::encoder::{EncoderConfig, EncoderInput, ViTacT};
 use crate::layers::Mlp;
-use crate::losses::{dynamo_loss, kl_standard_normal};
+use crate::losses::{batch_centred, cosine_term, covariance_regulariser, kl_standard_normal, variance_floor};
 use crate::params::Params;
 use crate::rng::Rng;
 use crate::{PolicyError, Result};
 use candle_core::{Module, Tensor};
 use serde::{Deserialize, Serialize};
+
+/// Which latents the covariance regulariser decorrelates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Regularised {
+    /// The forward model's predictions, as the paper's equation is written.
+    Predictions,
+    /// The student encoder's outputs x_t and x_{t+F}, as DynaMo's reference code does.
+    Latents,
+}
+
+/// How the predictions are scored and the latents kept from collapsing.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Objective {
+    pub regularised: Regularised,
+    /// Cosine between batch-centred predictions and targets instead of raw ones.
+    pub centred_cosine: bool,
+    /// Weight of VICReg's variance floor (std of each latent dimension at least 1) on the
+    /// student's latents; 0 leaves it out.
+    pub variance_weight: f64,
+}
+
+impl Objective {
+    /// The paper's equation as written: covariance of the predictions, raw cosine, no floor.
+    pub fn literal() -> Self {
+        Self { regularised: Regularised::Predictions, centred_cosine: false, variance_weight: 0.0 }
+    }
+
+    /// The default: DynaMo's placement of the regulariser, centred cosine and a variance floor.
+    pub fn anti_collapse() -> Self {
+        Self { regularised: Regularised::Latents, centred_cosine: true, variance_weight: 1.0 }
+    }
+}
+
+impl Default for Objective {
+    fn default() -> Self {
+        Self::anti_collapse()
+    }
+}
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct JifConfig {
@@ -32,6 +78,9 @@ pub struct JifConfig {
     /// Teacher EMA rate at the start and at the end of training (cosine schedule between).
     pub ema_start: f64,
     pub ema_end: f64,
+    /// Which reading of the loss; configs saved before it existed read as the literal one.
+    #[serde(default = "Objective::literal")]
+    pub objective: Objective,
 }
 
 impl Default for JifConfig {
@@ -45,6 +94,7 @@ impl Default for JifConfig {
             lambda: 0.04,
             ema_start: 0.99,
             ema_end: 1.0,
+            objective: Objective::default(),
         }
     }
 }
@@ -62,6 +112,12 @@ impl JifConfig {
         }
         if !(self.beta >= 0.0 && self.lambda >= 0.0 && ema_ok(self.ema_start) && ema_ok(self.ema_end)) {
             return Err(PolicyError::Config("beta and lambda must be >= 0 and the EMA rates in [0, 1]".into()));
+        }
+        if !(self.objective.variance_weight >= 0.0 && self.objective.variance_weight.is_finite()) {
+            return Err(PolicyError::Config(format!(
+                "variance_weight {} must be finite and >= 0",
+                self.objective.variance_weight
+            )));
         }
         Ok(())
     }
@@ -88,6 +144,8 @@ pub struct JifLoss {
     pub total: Tensor,
     pub cosine: Tensor,
     pub covariance: Tensor,
+    /// The variance floor's term (zero when its weight is).
+    pub variance: Tensor,
     pub kl: Tensor,
     /// The student's x_t, for collapse diagnostics.
     pub latents: Tensor,
@@ -135,11 +193,39 @@ impl JifModel {
         let eps = rng.normal_tensor((b, z), 0.0, 1.0, mu.device())?;
         let z_t = (&mu + (logvar.affine(0.5, 0.0)?.exp()? * eps)?)?;
         let predicted = self.forward_dynamics.forward(&Tensor::cat(&[&x_t, &z_t], 1)?)?;
-        let (dynamo, cosine, covariance) = dynamo_loss(&predicted, &target, config.lambda)?;
+        let (cosine, covariance, variance) = dynamics_terms(config, &predicted, &target, &x)?;
         let kl = kl_standard_normal(&mu, &logvar)?;
-        let total = (dynamo + (&kl * config.beta)?)?;
-        Ok(JifLoss { total, cosine, covariance, kl, latents: x_t })
+        let total = (((&cosine + (&covariance * config.lambda)?)? + (&variance * config.objective.variance_weight)?)?
+            + (&kl * config.beta)?)?;
+        Ok(JifLoss { total, cosine, covariance, variance, kl, latents: x_t })
     }
+}
+
+/// The cosine, covariance and variance terms of [`Objective`] for the forward model's `predicted`
+/// latents, the teacher's `target` (detached here) and the student's `latents` of both frames.
+pub fn dynamics_terms(
+    config: &JifConfig,
+    predicted: &Tensor,
+    target: &Tensor,
+    latents: &Tensor,
+) -> Result<(Tensor, Tensor, Tensor)> {
+    let objective = &config.objective;
+    let target = target.detach();
+    let cosine = if objective.centred_cosine {
+        cosine_term(&batch_centred(predicted)?, &batch_centred(&target)?)?
+    } else {
+        cosine_term(predicted, &target)?
+    };
+    let covariance = match objective.regularised {
+        Regularised::Predictions => covariance_regulariser(predicted)?,
+        Regularised::Latents => covariance_regulariser(latents)?,
+    };
+    let variance = if objective.variance_weight > 0.0 {
+        variance_floor(latents, 1.0)?
+    } else {
+        Tensor::zeros((), latents.dtype(), latents.device())?
+    };
+    Ok((cosine, covariance, variance))
 }
 
 /// A JIF learner: the student (trained) and the teacher (an EMA of the student).
@@ -181,6 +267,35 @@ mod tests {
 
     fn values(t: &Tensor) -> Vec<f32> {
         t.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("values")
+    }
+
+    /// The total of the dynamics terms as a JIF step weighs them.
+    fn objective_total(config: &JifConfig, predicted: &Tensor, target: &Tensor, latents: &Tensor) -> f32 {
+        let (cos, cov, var) = dynamics_terms(config, predicted, target, latents).expect("terms");
+        (cos + (cov * config.lambda).expect("cov") + (var * config.objective.variance_weight).expect("var"))
+            .and_then(|t| t.to_scalar::<f32>())
+            .expect("total")
+    }
+
+    #[test]
+    fn a_collapsed_batch_is_not_at_the_objectives_minimum_but_is_at_the_literal_ones() -> Result<()> {
+        let dev = Device::Cpu;
+        let mut rng = Rng::new(4);
+        // Collapse: every latent one point, the prediction matching the target exactly.
+        let point = rng.normal_tensor((1, 16), 1.7, 0.1, &dev)?;
+        let collapsed = point.broadcast_as((32, 16))?.contiguous()?;
+        // Spread latents, predicted exactly.
+        let spread = rng.normal_tensor((32, 16), 0.0, 1.5, &dev)?;
+        let anti = JifConfig::default();
+        let literal = JifConfig { objective: Objective::literal(), ..JifConfig::default() };
+        let (at_collapse, at_spread) = (
+            objective_total(&anti, &collapsed, &collapsed, &collapsed),
+            objective_total(&anti, &spread, &spread, &spread),
+        );
+        assert!(at_collapse > at_spread + 0.5, "collapse {at_collapse} vs spread {at_spread}");
+        // The literal reading scores the collapse at its minimum, 0.
+        assert!(objective_total(&literal, &collapsed, &collapsed, &collapsed).abs() < 1e-5);
+        Ok(())
     }
 
     #[test]

@@ -32,6 +32,7 @@ pub mod optim;
 pub mod params;
 pub mod policy;
 pub mod pretrain;
+pub mod probe;
 pub mod rng;
 pub mod tcl;
 pub mod train;

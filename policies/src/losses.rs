@@ -10,6 +10,20 @@ pub fn cosine_term(pred: &Tensor, target: &Tensor) -> Result<Tensor> {
     (cos.neg()? + 1.0)?.mean_all()
 }
 
+/// Each row less the batch's mean row: what sets one frame apart from the others.
+pub fn batch_centred(xs: &Tensor) -> Result<Tensor> {
+    xs.broadcast_sub(&xs.mean_keepdim(0)?)
+}
+
+/// VICReg's variance term of a batch [N, d]: the mean over dimensions of max(0, floor - std),
+/// the std unbiased and kept off zero by 1e-4 inside the root (VICReg's). It is largest for a
+/// batch of identical rows, which the cosine and covariance terms leave unpunished.
+pub fn variance_floor(xs: &Tensor, floor: f64) -> Result<Tensor> {
+    let n = xs.dim(0)?;
+    let variance = (batch_centred(xs)?.sqr()?.sum(0)? / (n.saturating_sub(1).max(1)) as f64)?;
+    ((variance + 1e-4)?.sqrt()?.neg()? + floor)?.relu()?.mean_all()
+}
+
 /// DynaMo's covariance regulariser of a batch [N, d]: the sum of the squared off-diagonal entries
 /// of its covariance matrix (unbiased, N - 1), divided by d. It keeps the dimensions decorrelated.
 pub fn covariance_regulariser(xs: &Tensor) -> Result<Tensor> {
@@ -82,6 +96,18 @@ mod tests {
         // Centred pred [[0,-0.5],[0,0.5]]: covariance off-diagonal 0, so the total is the cosine term.
         let (total, cos, cov) = dynamo_loss(&pred, &target, 0.04).expect("dynamo");
         assert!((scalar(total) - 0.5).abs() < 1e-6 && (scalar(cos) - 0.5).abs() < 1e-6 && scalar(cov).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_variance_floor_punishes_identical_rows_and_spares_spread_ones() {
+        // Identical rows: std sqrt(1e-4) = 0.01 in both dimensions, 1 - 0.01 = 0.99.
+        let same = t(&[1.7, -0.3, 1.7, -0.3, 1.7, -0.3], &[3, 2]);
+        assert!((scalar(variance_floor(&same, 1.0).expect("variance")) - 0.99).abs() < 1e-5);
+        // Columns with std 2 and 4 clear a floor of 1.
+        let spread = t(&[-2.0, 4.0, 0.0, 0.0, 2.0, -4.0], &[3, 2]);
+        assert!(scalar(variance_floor(&spread, 1.0).expect("variance")).abs() < 1e-6);
+        let centred = batch_centred(&spread).expect("centred").to_vec2::<f32>().expect("rows");
+        assert_eq!(centred, vec![vec![-2.0, 4.0], vec![0.0, 0.0], vec![2.0, -4.0]]);
     }
 
     #[test]

@@ -706,6 +706,12 @@ impl PolicyRunner {
         Ok(())
     }
 
+    /// The per-frame features its observation encoder gives `input` (None for a state-only
+    /// policy): what the policy sees of images and touch, for probing.
+    pub fn features(&self, input: &EncoderInput) -> Result<Option<Tensor>> {
+        self.encoder.forward(Some(input))
+    }
+
     /// Action chunks sampled since the last reset: one per `actions_executed` actions.
     pub fn chunks_sampled(&self) -> u64 {
         self.chunks

@@ -5,7 +5,7 @@ mod common;
 use candle_core::{Device, Tensor};
 use common::tiny_encoder;
 use policies::encoder::EncoderInput;
-use policies::jif::{Jif, JifConfig};
+use policies::jif::{Jif, JifConfig, Objective};
 use policies::optim::{AdamW, AdamWConfig};
 use policies::params::Params;
 use policies::rng::Rng;
@@ -131,10 +131,17 @@ fn mean(xs: &[f32]) -> f32 {
     xs.iter().sum::<f32>() / xs.len() as f32
 }
 
-#[test]
-fn jif_pretraining_lowers_its_loss_and_keeps_the_latents_spread() {
-    let config =
-        JifConfig { encoder: tiny_encoder(true, true), hidden_dim: 64, frame_offset: 3, ..JifConfig::default() };
+/// Trains a tiny JIF with `objective` for 120 steps on the sliding-square demos: the loss's early
+/// and late means, the smallest per-dimension std of the last batch's latents, and the probe's
+/// R^2 before and after.
+fn train_jif(objective: Objective) -> (f32, f32, f32, f64, f64) {
+    let config = JifConfig {
+        encoder: tiny_encoder(true, true),
+        hidden_dim: 64,
+        frame_offset: 3,
+        objective,
+        ..JifConfig::default()
+    };
     let jif = Jif::new(config.clone(), 0, &Device::Cpu).expect("jif");
     let mut opt = AdamW::new(jif.student_params.clone(), AdamWConfig { lr: 1e-3, ..AdamWConfig::default() });
     let mut rng = Rng::new(1);
@@ -158,17 +165,32 @@ fn jif_pretraining_lowers_its_loss_and_keeps_the_latents_spread() {
         last_latents = Some(loss.latents.detach());
     }
     let (early, late) = (mean(&losses[..10]), mean(&losses[steps as usize - 10..]));
-    eprintln!("JIF loss {early:.4} -> {late:.4}");
-    assert!(late < 0.7 * early, "the loss fell from {early} to {late} only");
     let spread = min_std_per_dim(&last_latents.expect("latents"));
     let r2_after = probe_r2(|i| encode(&jif, i), &data, &mut Rng::new(9));
-    eprintln!("smallest per-dimension std {spread:.4}; linear probe R^2 {r2_before:.3} -> {r2_after:.3}");
+    eprintln!(
+        "{objective:?}: loss {early:.4} -> {late:.4}; smallest per-dimension std {spread:.4}; linear probe R^2 \
+         {r2_before:.3} -> {r2_after:.3}"
+    );
+    (early, late, spread, r2_before, r2_after)
+}
+
+#[test]
+fn jif_pretraining_lowers_its_loss_and_keeps_the_latents_spread() {
+    // The literal reading: the loss falls and the state survives on this easy data.
+    let (early, late, spread, r2_before, r2_after) = train_jif(Objective::literal());
+    assert!(late < 0.7 * early, "the loss fell from {early} to {late} only");
     assert!(spread > 1e-3, "a latent dimension collapsed (std {spread})");
     // A collapsed encoder maps every frame to one point, and a probe reads nothing (R^2 <= 0).
     assert!(
         r2_after > 0.3 && r2_after > r2_before - 0.02,
         "the latents lost the state: probe R^2 {r2_before} -> {r2_after}"
     );
+    // The default: the variance floor holds every dimension near std 1, and a probe still reads
+    // the square's position.
+    let (early, late, spread, _, r2_after) = train_jif(Objective::anti_collapse());
+    assert!(late < 0.7 * early, "the loss fell from {early} to {late} only");
+    assert!(spread > 0.5, "the variance floor let a dimension shrink to std {spread}");
+    assert!(r2_after > 0.3, "the latents lost the state: probe R^2 {r2_after}");
 }
 
 #[test]

@@ -5,7 +5,7 @@ fn run(args: &[&str]) -> Result<(), String> {
 }
 
 #[test]
-fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods() {
+fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_them() {
     let tmp = tempfile::tempdir().expect("dir");
     let data = tmp.path().join("human");
     let data_arg = data.to_str().expect("utf-8");
@@ -49,6 +49,40 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods() {
                 .expect("encoder");
         assert!(config.tactile && params.count().expect("count") > 10_000, "{method}");
     }
+
+    // The probe of both encoders beside the references, on the same frames.
+    let probe = tmp.path().join("probe");
+    let encoder = |method: &str| format!("{method}={}", tmp.path().join(method).display());
+    let (jif, tcl) = (encoder("jif"), encoder("tcl"));
+    let probe_arg = probe.to_str().expect("utf-8");
+    let probe_args = |extra: &[&str]| -> Vec<String> {
+        ["probe", "--data", data_arg, "--encoder", &jif, "--encoder", &tcl, "--out", probe_arg]
+            .iter()
+            .chain(extra)
+            .map(|s| (*s).to_owned())
+            .collect()
+    };
+    let run_owned = |args: Vec<String>| run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    run_owned(probe_args(&["--test-episodes", "1"])).expect("probe");
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(probe.join("probe.json")).expect("probe.json")).expect("json");
+    let results = report["results"].as_array().expect("results");
+    let names: Vec<&str> = results.iter().filter_map(|r| r["name"].as_str()).collect();
+    assert_eq!(names, ["pixels (PCA 64)", "random encoder", "jif", "tcl"]);
+    for result in results {
+        assert_eq!(result["r2"].as_array().map(Vec::len), Some(8), "{result}");
+        let rank = result["spread"]["effective_rank"].as_f64().expect("rank");
+        assert!(rank >= 1.0 && rank <= 64.0, "{result}");
+    }
+    assert!(probe.join("probe.png").is_file() && probe.join("probe.md").is_file());
+    let err = run_owned(probe_args(&["--test-episodes", "3"])).expect_err("too few episodes to train on");
+    assert!(err.contains("4 episodes, 3 held out"), "{err}");
+    let err = run(&["probe", "--data", data_arg, "--encoder", "jif", "--out", probe_arg]).expect_err("no name");
+    assert!(err.contains("--encoder `jif` is not NAME=DIR"), "{err}");
+    let err = run(&["probe", "--data", data_arg, "--encoder", &jif, "--encoder", &jif, "--out", probe_arg])
+        .expect_err("a name twice");
+    assert!(err.contains("`jif` is named twice"), "{err}");
+
     let err =
         run(&["pretrain", "--data", tmp.path().to_str().expect("utf-8"), "--out", "unused"]).expect_err("no dataset");
     assert!(err.contains("not a dataset"), "{err}");

@@ -99,6 +99,9 @@ pub struct SweepConfig {
     pub pretrain_steps: u64,
     pub pretrain_batch: usize,
     pub pretrain_lr: f64,
+    /// The reading of JIF's loss: `anti_collapse` (the default) or `literal` (the paper's
+    /// equation as written, which collapses; see docs/representations.md).
+    pub jif_objective: JifObjective,
     /// Share of demonstrations (human and teleop) whose first grasp misses and is retried.
     pub retry_share: f64,
     /// Teleop demos held out for validation (the robot datasets' last episodes), never trained on.
@@ -123,6 +126,24 @@ pub struct SweepConfig {
     pub gifs_per_cell: u64,
     /// Threads for demo generation and evaluation, and encoders or policies made at once.
     pub threads: usize,
+}
+
+/// Which reading of JIF's loss a sweep pre-trains with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JifObjective {
+    Literal,
+    AntiCollapse,
+}
+
+impl JifObjective {
+    /// The name `harness pretrain --objective` takes.
+    pub fn arg(self) -> &'static str {
+        match self {
+            Self::Literal => "literal",
+            Self::AntiCollapse => "anti-collapse",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -151,6 +172,7 @@ impl SweepConfig {
             pretrain_steps: 1500,
             pretrain_batch: 16,
             pretrain_lr: 3e-4,
+            jif_objective: JifObjective::AntiCollapse,
             retry_share: crate::demos::DEFAULT_RETRY_SHARE,
             validation_demos: crate::train::DEFAULT_VALIDATION_EPISODES,
             action_targets: ActionTargets::Absolute,

@@ -1,7 +1,7 @@
 //! The sweep's grid: the evaluation cells and the artifacts (datasets, encoders, policies) they
 //! need, each named by a hash of everything that decides its content.
 
-use super::config::{Method, ModelSize, SweepConfig};
+use super::config::{JifObjective, Method, ModelSize, SweepConfig};
 use crate::train::Budget;
 use anyhow::{Context, Result};
 use datasets::Dataset;
@@ -55,6 +55,8 @@ pub struct EncoderKey {
     pub lr: f64,
     pub seed: u64,
     pub model: ModelSize,
+    /// JIF's loss (TCL ignores it).
+    pub objective: JifObjective,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -154,6 +156,18 @@ pub struct Plan {
     policies: BTreeMap<Cell, String>,
     human_grasp: String,
     latent_encoder: Option<String>,
+    probes: Probes,
+}
+
+/// What the sweep's probe reads: the robot grasp dataset, and the representations of the grasp
+/// comparison (its encoders without touch, and the DP baseline's CNNs at the table's demo count).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Probes {
+    pub data: String,
+    /// (name, encoder artifact).
+    pub encoders: Vec<(String, String)>,
+    /// (name, policy artifact).
+    pub policies: Vec<(String, String)>,
 }
 
 impl Plan {
@@ -212,6 +226,8 @@ impl Plan {
                 lr: config.pretrain_lr,
                 seed: config.seed,
                 model: config.model,
+                // TCL's encoder does not depend on it; one key for it either way.
+                objective: if method == "jif" { config.jif_objective } else { JifObjective::AntiCollapse },
             }))
         };
         let mut encoders = BTreeMap::new();
@@ -251,7 +267,27 @@ impl Plan {
             };
             policies.insert(cell.clone(), add(Artifact::Policy(key)));
         }
-        Self { cells: cells.into_iter().collect(), artifacts, policies, human_grasp, latent_encoder }
+        let in_table = |method| Cell {
+            method,
+            tactile: false,
+            task: Task::Grasp,
+            object: in_distribution,
+            demos: config.generalization_demos,
+        };
+        let mut probes = Probes { data: robot_grasp, ..Probes::default() };
+        for &method in &config.methods {
+            let cell = in_table(method);
+            match method {
+                Method::DpJif | Method::DpTcl => {
+                    if let Some(Some(id)) = encoders.get(&cell) {
+                        probes.encoders.push((method.label().trim_start_matches("DP + ").to_owned(), id.clone()));
+                    }
+                }
+                Method::Dp => probes.policies.push(("DP's CNNs".to_owned(), policies[&cell].clone())),
+                Method::DpState => {}
+            }
+        }
+        Self { cells: cells.into_iter().collect(), artifacts, policies, human_grasp, latent_encoder, probes }
     }
 
     pub fn artifact(&self, id: &str) -> Result<&Artifact> {
@@ -280,6 +316,11 @@ impl Plan {
 
     pub fn human_grasp_data(&self) -> String {
         self.human_grasp.clone()
+    }
+
+    /// The representations the sweep probes, and on which data.
+    pub fn probes(&self) -> &Probes {
+        &self.probes
     }
 
     /// The JIF encoder (no touch, grasp human demos) whose latents the latent figure shows.

@@ -5,7 +5,7 @@
 
 pub mod config;
 mod grid;
-mod latents;
+pub(crate) mod latents;
 pub(crate) mod plots;
 pub mod report;
 
@@ -134,6 +134,8 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 e.seed.to_string(),
                 "--preset".into(),
                 if e.model == ModelSize::Paper { "paper".into() } else { "small".into() },
+                "--objective".into(),
+                e.objective.arg().into(),
                 "--out".into(),
                 path_arg(&dir)?.into(),
             ];
@@ -254,6 +256,19 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
             }
         }
     }
+    // The probe too, by the first shard.
+    let probes = plan.probes();
+    let probe_dir = out.join("probe");
+    let probe_now = !probe_dir.join("probe.json").exists() && shard.is_none_or(|s| s.index == 0);
+    if probe_now {
+        for (_, id) in probes.encoders.iter().chain(&probes.policies) {
+            for artifact in plan.lineage(id)? {
+                if !needed.contains(&artifact) {
+                    needed.push(artifact);
+                }
+            }
+        }
+    }
     for (stage, kind) in [("demos", 0), ("pretrain", 1), ("train", 2)] {
         let items: Vec<&&Artifact> = needed.iter().filter(|a| a.stage() == kind).collect();
         if items.is_empty() {
@@ -275,6 +290,34 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
         let human = plan.artifact(&plan.human_grasp_data())?.dir(cache);
         latents::figure(&plan.artifact(encoder)?.dir(cache), &human, &config.objects, out)?;
         *timings.entry("latents".to_owned()).or_default() += started.elapsed().as_secs_f64();
+        save_timings(&timings)?;
+    }
+
+    if probe_now {
+        let started = Instant::now();
+        let mut sources = vec![crate::probe::FeatureSource::Pixels { components: crate::probe::PIXEL_COMPONENTS }];
+        let named = |list: &[(String, String)], policy: bool| -> Result<Vec<crate::probe::FeatureSource>> {
+            list.iter()
+                .map(|(name, id)| {
+                    let (name, path) = (name.clone(), plan.artifact(id)?.dir(cache));
+                    Ok(if policy {
+                        crate::probe::FeatureSource::Policy { name, path }
+                    } else {
+                        crate::probe::FeatureSource::Encoder { name, path }
+                    })
+                })
+                .collect()
+        };
+        let encoders = named(&probes.encoders, false)?;
+        if let Some(crate::probe::FeatureSource::Encoder { path, .. }) = encoders.first() {
+            let config = crate::train::pretrained_encoder(path)?.0;
+            sources.push(crate::probe::FeatureSource::RandomEncoder { config: Box::new(config) });
+        }
+        sources.extend(encoders);
+        sources.extend(named(&probes.policies, true)?);
+        let data = plan.artifact(&probes.data)?.dir(cache);
+        crate::probe::probe_into(&data, sources, config.validation_demos.max(1), &probe_dir)?;
+        *timings.entry("probe".to_owned()).or_default() += started.elapsed().as_secs_f64();
         save_timings(&timings)?;
     }
 

@@ -114,6 +114,11 @@ pub type ScatterPanel = (String, Vec<(String, Vec<(f64, f64)>)>);
 
 /// A scatter plot of labelled 2D points, one colour per label, as a PNG.
 pub fn write_scatter(path: &Path, panels: &[ScatterPanel]) -> Result<()> {
+    write_scatter_grid(path, &[panels.to_vec()])
+}
+
+/// Scatter panels in rows (each row as long as the first), as one PNG.
+pub fn write_scatter_grid(path: &Path, rows: &[Vec<ScatterPanel>]) -> Result<()> {
     let palette: [RGBColor; 8] = [
         RGBColor(31, 119, 180),
         RGBColor(255, 127, 14),
@@ -124,7 +129,7 @@ pub fn write_scatter(path: &Path, panels: &[ScatterPanel]) -> Result<()> {
         RGBColor(227, 119, 194),
         RGBColor(127, 127, 127),
     ];
-    write_png_panels(path, (560, 480), panels, |area, (title, groups)| {
+    write_png_grid(path, (560, 480), rows, |area, (title, groups)| {
         let err = |e: DrawingAreaErrorKind<_>| anyhow!("drawing a plot: {e}");
         let all = groups.iter().flat_map(|g| g.1.iter());
         let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
@@ -175,21 +180,35 @@ where
 }
 
 /// Panels side by side, each `size` pixels and drawn by `draw`, as a PNG.
-fn write_png_panels<P>(
+fn write_png_panels<P: Clone>(
     path: &Path,
-    (w, h): (u32, u32),
+    size: (u32, u32),
     panels: &[P],
     draw: impl Fn(&DrawingArea<BitMapBackend, Shift>, &P) -> Result<()>,
 ) -> Result<()> {
+    write_png_grid(path, size, &[panels.to_vec()], draw)
+}
+
+/// Rows of panels, each `size` pixels and drawn by `draw`, as a PNG.
+fn write_png_grid<P>(
+    path: &Path,
+    (w, h): (u32, u32),
+    rows: &[Vec<P>],
+    draw: impl Fn(&DrawingArea<BitMapBackend, Shift>, &P) -> Result<()>,
+) -> Result<()> {
     register_font();
-    let w = w * panels.len().max(1) as u32;
+    let columns = rows.iter().map(Vec::len).max().unwrap_or(1).max(1);
+    let (w, h) = (w * columns as u32, h * rows.len().max(1) as u32);
     let mut pixels = vec![0u8; (w * h * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut pixels, (w, h)).into_drawing_area();
         let err = |e: DrawingAreaErrorKind<_>| anyhow!("drawing a plot: {e}");
         root.fill(&WHITE).map_err(err)?;
-        for (area, panel) in root.split_evenly((1, panels.len().max(1))).iter().zip(panels) {
-            draw(area, panel)?;
+        let areas = root.split_evenly((rows.len().max(1), columns));
+        for (r, row) in rows.iter().enumerate() {
+            for (c, panel) in row.iter().enumerate() {
+                draw(&areas[r * columns + c], panel)?;
+            }
         }
         root.present().map_err(err)?;
     }

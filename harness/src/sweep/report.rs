@@ -210,6 +210,9 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
         copy_if_missing(&dir.join("latents.png"), &out.join("latents.png"))?;
         copy_if_missing(&dir.join("latents.csv"), &out.join("latents.csv"))?;
         copy_if_missing(&dir.join("config.toml"), &out.join("config.toml"))?;
+        for file in ["probe.json", "probe.md", "probe.png"] {
+            copy_if_missing(&dir.join("probe").join(file), &out.join("probe").join(file))?;
+        }
         for cell in cells.keys() {
             for trial in 0..config.gifs_per_cell {
                 let gif = Path::new("gifs").join(cell.id()).join(format!("trial_{trial}.gif"));
@@ -301,6 +304,18 @@ fn report_md(
     if out.join("latents.png").exists() {
         md.push_str(
             "\n## Latent space\n\nJIF latents of two human demos per object, PCA to 2D.\n\n![latents](latents.png)\n",
+        );
+    }
+    if let Ok(table) = std::fs::read_to_string(out.join("probe").join("probe.md")) {
+        let _ = writeln!(
+            md,
+            "\n## Probe: what each representation keeps\n\nRidge linear probes on the robot grasp \
+             dataset's frames, fitted on its training episodes and scored on its {} validation \
+             episodes (R^2; phase as accuracy), with each feature set's spread: mean per-dimension \
+             std, |mean|/std (large when every frame sits near one point) and effective rank \
+             (participation ratio). Raw-pixel PCA and a randomly initialised encoder are \
+             references.\n\n{table}\n![probe](probe/probe.png)",
+            config.validation_demos
         );
     }
     let failures: BTreeMap<&str, usize> = cells
