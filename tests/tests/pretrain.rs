@@ -72,7 +72,7 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
     for result in results {
         assert_eq!(result["r2"].as_array().map(Vec::len), Some(8), "{result}");
         let rank = result["spread"]["effective_rank"].as_f64().expect("rank");
-        assert!(rank >= 1.0 && rank <= 64.0, "{result}");
+        assert!((1.0..=64.0).contains(&rank), "{result}");
     }
     assert!(probe.join("probe.png").is_file() && probe.join("probe.md").is_file());
     let err = run_owned(probe_args(&["--test-episodes", "3"])).expect_err("too few episodes to train on");
