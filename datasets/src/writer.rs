@@ -34,6 +34,12 @@ pub(crate) fn episodes_file(dir: &Path) -> PathBuf {
     dir.join("meta/episodes/chunk-000/file-000.parquet")
 }
 
+/// The fields where the spec found on disk differs from the one asked for, one line each.
+fn spec_differences(found: &DatasetSpec, asked: &DatasetSpec) -> String {
+    let json = |spec: &DatasetSpec| serde_json::to_value(spec).unwrap_or_default();
+    scenarios::json_differences(&json(found), &json(asked)).join("\n  ")
+}
+
 /// The column pandas names an unnamed DataFrame index.
 const TASK_INDEX_COLUMN: &str = "__index_level_0__";
 
@@ -131,7 +137,10 @@ impl DatasetWriter {
             if found.spec() != &spec {
                 return Err(DatasetError::SpecMismatch {
                     dir: dir.to_owned(),
-                    message: format!("it holds {:?}", found.spec()),
+                    message: format!(
+                        "it holds another dataset; it differs in\n  {}",
+                        spec_differences(found.spec(), &spec)
+                    ),
                 });
             }
             let progress = Progress { spec, episodes: Vec::new(), files: 0, stats: BTreeMap::new() };
@@ -145,7 +154,10 @@ impl DatasetWriter {
                 if progress.spec != spec {
                     return Err(DatasetError::SpecMismatch {
                         dir: dir.to_owned(),
-                        message: format!("unfinished with {:?}", progress.spec),
+                        message: format!(
+                            "it holds an unfinished other dataset; it differs in\n  {}",
+                            spec_differences(&progress.spec, &spec)
+                        ),
                     });
                 }
                 progress

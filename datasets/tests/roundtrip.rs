@@ -119,8 +119,12 @@ fn an_interrupted_generation_is_incomplete_and_resumes_to_the_same_bytes() {
     write_all(resumed.path(), &spec, None);
     e2e::assert_same_tree(straight.path(), resumed.path());
 
-    let other = DatasetSpec { episodes_per_object: 4, ..spec };
-    assert!(matches!(DatasetWriter::open(resumed.path(), other), Err(DatasetError::SpecMismatch { .. })));
+    let other = DatasetSpec { episodes_per_object: spec.episodes_per_object + 1, ..spec.clone() };
+    let err = DatasetWriter::open(resumed.path(), other).err().expect("another spec");
+    assert!(matches!(err, DatasetError::SpecMismatch { .. }));
+    // The differing field, one line, not the whole spec.
+    let field = format!("`episodes_per_object`: {} -> {}", spec.episodes_per_object, spec.episodes_per_object + 1);
+    assert!(err.to_string().ends_with(&field), "{err}");
 }
 
 #[test]

@@ -102,6 +102,7 @@ pub fn run(args: DemosArgs) -> Result<()> {
         episodes_per_file: args.episodes_per_file,
         retry_share: args.retry_share,
     };
+    let _lock = scenarios::FolderLock::acquire(&out)?;
     let mut writer = DatasetWriter::open(&out, spec.clone())?;
     if writer.is_complete() {
         println!("{} is already complete", out.display());

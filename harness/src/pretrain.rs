@@ -164,6 +164,7 @@ pub fn run(args: PretrainArgs) -> Result<()> {
     config.jif.beta = args.beta.unwrap_or(config.jif.beta);
     config.jif.lambda = args.lambda.unwrap_or(config.jif.lambda);
     config.validate()?;
+    let _lock = scenarios::FolderLock::acquire(&args.out)?;
     let frames = Frames::load(&dataset, dataset.episodes().len())?;
     let label = match args.method {
         MethodArg::Jif => "pretrain jif",

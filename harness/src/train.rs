@@ -404,6 +404,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         checkpoints: args.checkpoints,
     };
     let dataset = Dataset::open(&args.data)?;
+    let _lock = scenarios::FolderLock::acquire(&args.out)?;
     let summary = train(&plan, &dataset, args.demos, &args.out, "train")?;
     let ending = if summary.stopped_early { "stopped at the validation plateau" } else { "the whole budget" };
     println!("trained {} steps ({ending})", summary.steps);

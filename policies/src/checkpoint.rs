@@ -12,7 +12,15 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 /// Written into every checkpoint, so that other safetensors files are recognised as such.
-const FORMAT: &str = "jif-bench-checkpoint/1";
+/// Version 2 added the checksum of the tensor bytes.
+const FORMAT: &str = "jif-bench-checkpoint/2";
+
+/// The checksum of a safetensors file's tensor bytes (everything after its header), as hex.
+fn tensor_checksum(bytes: &[u8]) -> Option<String> {
+    let header = u64::from_le_bytes(bytes.get(..8)?.try_into().ok()?);
+    let start = 8usize.checked_add(usize::try_from(header).ok()?)?;
+    Some(format!("{:016x}", scenarios::fingerprint(bytes.get(start..)?)))
+}
 
 /// Where training stands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -49,14 +57,21 @@ pub fn save<C: Serialize>(
         }
     }
     let json = |value: &dyn erased::Json| value.to_json().map_err(|e| problem(path, format!("cannot serialise: {e}")));
-    let metadata = HashMap::from([
+    let mut metadata = HashMap::from([
         ("format".to_owned(), FORMAT.to_owned()),
         ("config".to_owned(), json(config)?),
         ("state".to_owned(), json(state)?),
     ]);
-    let bytes = safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(metadata))
-        .map_err(|e| problem(path, format!("cannot encode: {e}")))?;
-    write_atomically(path, &bytes)
+    let encode = |metadata: HashMap<String, String>| {
+        safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(metadata))
+            .map_err(|e| problem(path, format!("cannot encode: {e}")))
+    };
+    // The tensor bytes do not depend on the metadata: encoded once to checksum them, then again
+    // with the checksum in the header.
+    let checksum =
+        tensor_checksum(&encode(metadata.clone())?).ok_or_else(|| problem(path, "encoded without a header"))?;
+    metadata.insert("checksum".to_owned(), checksum);
+    write_atomically(path, &encode(metadata)?)
 }
 
 /// Writes `bytes` to `path` atomically ([`scenarios::write_atomically`]).
@@ -70,10 +85,22 @@ pub fn load(path: &Path, device: &Device) -> Result<Checkpoint> {
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
         .map_err(|e| problem(path, format!("not a readable safetensors file ({e})")))?;
     let metadata = header.metadata().clone().unwrap_or_default();
-    if metadata.get("format").map(String::as_str) != Some(FORMAT) {
-        return Err(problem(path, format!("not a JIF bench checkpoint (no `format: {FORMAT}` in its metadata)")));
+    match metadata.get("format").map(String::as_str) {
+        Some(FORMAT) => {}
+        Some(other) if other.starts_with("jif-bench-checkpoint/") => {
+            return Err(problem(
+                path,
+                format!("written by another version of JIF bench ({other}; this one reads {FORMAT}): make it again"),
+            ));
+        }
+        _ => return Err(problem(path, format!("not a JIF bench checkpoint (no `format: {FORMAT}` in its metadata)"))),
     }
     let field = |key: &str| metadata.get(key).cloned().ok_or_else(|| problem(path, format!("metadata lacks `{key}`")));
+    let stored = field("checksum")?;
+    let actual = tensor_checksum(&bytes).ok_or_else(|| problem(path, "truncated before its tensors"))?;
+    if stored != actual {
+        return Err(problem(path, format!("corrupt tensor bytes (checksum {actual}, the header says {stored})")));
+    }
     let state: TrainingState =
         serde_json::from_str(&field("state")?).map_err(|e| problem(path, format!("bad training state: {e}")))?;
     let config_json = field("config")?;
@@ -95,10 +122,13 @@ impl Checkpoint {
     }
 
     /// Refuses a checkpoint whose config differs from `expected` (resuming another run).
-    pub fn check_config<C: DeserializeOwned + PartialEq + std::fmt::Debug>(&self, expected: &C) -> Result<()> {
+    pub fn check_config<C: DeserializeOwned + Serialize + PartialEq>(&self, expected: &C) -> Result<()> {
         let stored: C = self.config()?;
         if &stored != expected {
-            return Err(problem(&self.path, format!("was written with another config: {stored:?}")));
+            let expected_json = serde_json::to_value(expected).unwrap_or_default();
+            let stored_json: serde_json::Value = serde_json::from_str(&self.config_json).unwrap_or_default();
+            let fields = scenarios::json_differences(&stored_json, &expected_json).join("\n  ");
+            return Err(problem(&self.path, format!("was written with another config; it differs in\n  {fields}")));
         }
         Ok(())
     }

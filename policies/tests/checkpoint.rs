@@ -116,7 +116,11 @@ fn a_loaded_policy_samples_exactly_what_the_saved_one_did() {
     };
     let before = sample(&mut run);
     assert_eq!(before, sample(&mut Run::resume(&path)));
-    assert!(!path.with_extension("partial").exists(), "no temporary file is left behind");
+    let names: Vec<String> = std::fs::read_dir(dir.path().join("nested"))
+        .expect("list")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(names.iter().all(|n| !n.ends_with(".partial")), "no temporary file is left behind: {names:?}");
 }
 
 #[test]
@@ -134,6 +138,15 @@ fn bad_checkpoints_are_refused_with_the_file_named() {
     let plain = BTreeMap::from([("w".to_owned(), Tensor::ones(3, candle_core::DType::F32, &Device::Cpu).expect("t"))]);
     candle_core::safetensors::save(&plain.into_iter().collect(), &foreign).expect("save plain");
 
+    // One flipped byte inside the tensor data (the header parses, every tensor loads).
+    let flipped = dir.path().join("flipped.safetensors");
+    let mut corrupt = bytes.clone();
+    let at = corrupt.len() - 7;
+    corrupt[at] ^= 0x40;
+    std::fs::write(&flipped, &corrupt).expect("write");
+    let err = checkpoint::load(&flipped, &Device::Cpu).expect_err("a flipped byte");
+    assert!(err.to_string().contains("flipped.safetensors: corrupt tensor bytes (checksum"), "{err}");
+
     for path in [&truncated, &garbage, &foreign, &dir.path().join("missing.safetensors")] {
         let err = checkpoint::load(path, &Device::Cpu).expect_err("bad checkpoint");
         assert!(matches!(&err, PolicyError::Checkpoint { path: p, .. } if p == path), "{err}");
@@ -142,7 +155,11 @@ fn bad_checkpoints_are_refused_with_the_file_named() {
 
     let ckpt = checkpoint::load(&good, &Device::Cpu).expect("good");
     let other = PolicyConfig { obs_dim: 4, ..config() };
-    assert!(matches!(ckpt.check_config(&other), Err(PolicyError::Checkpoint { .. })));
+    let err = ckpt.check_config(&other).expect_err("another config");
+    assert!(matches!(err, PolicyError::Checkpoint { .. }));
+    // The differing field, one line, not the whole config.
+    let expected = format!("differs in\n  `obs_dim`: {} -> 4", config().obs_dim);
+    assert!(err.to_string().contains(&expected) && err.to_string().lines().count() == 2, "{err}");
     // Weights of another architecture do not load.
     let wider =
         DiffusionPolicy::new(PolicyConfig { unet_down_dims: vec![16, 32], ..config() }, 0, &Device::Cpu).expect("p");

@@ -100,3 +100,18 @@ fn bad_demo_requests_are_refused_before_anything_is_written() {
     assert!(demos(&["--retry-share", "1.5"]).contains("retry share 1.5 must be in [0, 1]"));
     assert!(!out.exists(), "nothing written");
 }
+
+#[test]
+fn a_folder_another_writer_holds_is_refused_and_left_as_it_was() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let out = tmp.path().join("d");
+    generate(&out, "teleop", "2");
+    let before = e2e::tree_bytes(&out);
+    // Another writer holds the folder (here this process, as a second `harness demos` would).
+    let held = scenarios::FolderLock::acquire(&out).expect("lock");
+    let err = run(&["demos", "--style", "human", "--per-object", "1", "--out", out.to_str().expect("utf-8")])
+        .expect_err("refused");
+    assert!(err.contains(&format!("is in use by another process (pid {},", std::process::id())), "{err}");
+    drop(held);
+    assert_eq!(e2e::tree_bytes(&out), before, "nothing was written");
+}

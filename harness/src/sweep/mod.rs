@@ -163,6 +163,8 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 seed: p.seed,
                 checkpoints: 4,
             };
+            // `harness demos` and `pretrain`, run above as commands, lock their folders themselves.
+            let _lock = scenarios::FolderLock::acquire(&dir)?;
             train(&train_plan, &data, p.demos, &dir, &format!("train {}", p.label)).map(|_| ())
         }
     }
@@ -367,7 +369,7 @@ pub fn run(args: SweepArgs) -> Result<()> {
             PathBuf::from(format!("reports/runs/{:?}-{stamp}", config.preset).to_lowercase())
         }
     };
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let _lock = scenarios::FolderLock::acquire(&out)?;
     let resolved = toml::to_string(&config)?;
     let config_path = out.join("config.toml");
     if let Ok(previous) = std::fs::read_to_string(&config_path)
