@@ -18,6 +18,7 @@ mod error;
 mod format;
 mod reader;
 mod stats;
+mod verify;
 mod writer;
 
 pub use error::DatasetError;

@@ -30,7 +30,10 @@ fn read_json(path: &Path) -> Result<serde_json::Value> {
     serde_json::from_slice(&bytes).map_err(|e| DatasetError::Json { path: path.to_owned(), message: e.to_string() })
 }
 
-fn read_batches(path: &Path, columns: Option<&[&str]>) -> Result<(arrow_schema::SchemaRef, Vec<RecordBatch>)> {
+pub(crate) fn read_batches(
+    path: &Path,
+    columns: Option<&[&str]>,
+) -> Result<(arrow_schema::SchemaRef, Vec<RecordBatch>)> {
     let file = std::fs::File::open(path).map_err(DatasetError::io(path))?;
     let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(DatasetError::parquet(path))?;
     let schema = builder.schema().clone();
@@ -48,7 +51,7 @@ fn read_batches(path: &Path, columns: Option<&[&str]>) -> Result<(arrow_schema::
     Ok((schema, batches))
 }
 
-fn column<'a, T: 'static>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T> {
+pub(crate) fn column<'a, T: 'static>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T> {
     batch
         .column_by_name(name)
         .and_then(|c| c.as_any().downcast_ref::<T>())
@@ -182,7 +185,14 @@ impl Dataset {
         if let Some((name, _)) = stats.iter().find(|(_, s)| !s.is_finite()) {
             return Err(DatasetError::invalid(&stats_path, format!("statistics of `{name}` are not finite")));
         }
-        Ok(Self { dir: dir.to_owned(), spec, info, episodes, stats })
+        let dataset = Self { dir: dir.to_owned(), spec, info, episodes, stats };
+        dataset.verify_tasks()?;
+        Ok(dataset)
+    }
+
+    /// The dataset's folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
     }
 
     pub fn spec(&self) -> &DatasetSpec {

@@ -1,7 +1,7 @@
 //! Writing a dataset: data files of a fixed number of episodes, each written atomically and
 //! recorded in `progress.json`; the metadata, with `info.json` last, once every episode is in.
 
-use crate::format::{CODEBASE_VERSION, DatasetSpec, ENVIRONMENT_STATE_LEN, EpisodeInfo, Recording};
+use crate::format::{CODEBASE_VERSION, DatasetSpec, ENVIRONMENT_STATE_LEN, EpisodeInfo, Frame, Recording};
 use crate::stats::RunningStats;
 use crate::{DatasetError, Result};
 use arrow_array::{
@@ -40,8 +40,32 @@ fn spec_differences(found: &DatasetSpec, asked: &DatasetSpec) -> String {
     scenarios::json_differences(&json(found), &json(asked)).join("\n  ")
 }
 
+/// Adds one frame to the running statistics of every feature, in the order `stats.json` is made
+/// (and checked) in.
+pub(crate) fn add_frame_stats(stats: &mut BTreeMap<String, RunningStats>, spec: &DatasetSpec, frame: &Frame) {
+    for (c, image) in frame.images.iter().enumerate() {
+        stats
+            .entry(DatasetSpec::camera_key(&spec.cameras[c]))
+            .or_insert_with(|| RunningStats::new(3))
+            .add_pixels(&image.pixels);
+    }
+    let mut add = |key: &str, values: &[f32]| {
+        stats
+            .entry(key.to_owned())
+            .or_insert_with(|| RunningStats::new(values.len()))
+            .add(values.iter().map(|&v| f64::from(v)));
+    };
+    add("observation.tactile", &frame.tactile);
+    add("observation.tactile_sums", &frame.tactile_sums);
+    add("observation.state", &frame.state);
+    add("observation.environment_state", &frame.environment_state);
+    if let Some(a) = frame.action {
+        add("action", &a);
+    }
+}
+
 /// The column pandas names an unnamed DataFrame index.
-const TASK_INDEX_COLUMN: &str = "__index_level_0__";
+pub(crate) const TASK_INDEX_COLUMN: &str = "__index_level_0__";
 
 /// Writes `bytes` to `path` atomically ([`scenarios::write_atomically`]).
 pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -238,30 +262,16 @@ impl DatasetWriter {
             let episode = self.progress.episodes.len() + metas.len();
             let task = spec.task_index(recording.object);
             for (f, frame) in recording.frames.iter().enumerate() {
+                add_frame_stats(&mut stats, &spec, frame);
                 for (c, image) in frame.images.iter().enumerate() {
                     columns[c].push(encode_png(image));
-                    stats
-                        .entry(DatasetSpec::camera_key(&spec.cameras[c]))
-                        .or_insert_with(|| RunningStats::new(3))
-                        .add_pixels(&image.pixels);
                 }
                 tactile.extend_from_slice(&frame.tactile);
                 sums.extend_from_slice(&frame.tactile_sums);
                 state.extend_from_slice(&frame.state);
                 environment.extend_from_slice(&frame.environment_state);
-                let mut add = |key: &str, values: &[f32]| {
-                    stats
-                        .entry(key.to_owned())
-                        .or_insert_with(|| RunningStats::new(values.len()))
-                        .add(values.iter().map(|&v| f64::from(v)));
-                };
-                add("observation.tactile", &frame.tactile);
-                add("observation.tactile_sums", &frame.tactile_sums);
-                add("observation.state", &frame.state);
-                add("observation.environment_state", &frame.environment_state);
                 if let Some(a) = frame.action {
                     action.extend_from_slice(&a);
-                    add("action", &a);
                 }
                 phase.push(Phase::ALL.iter().position(|p| *p == frame.phase).unwrap_or(0) as i64);
                 timestamp.push(f as f32 / spec.fps as f32);

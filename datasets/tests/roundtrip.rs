@@ -120,7 +120,7 @@ fn an_interrupted_generation_is_incomplete_and_resumes_to_the_same_bytes() {
     e2e::assert_same_tree(straight.path(), resumed.path());
 
     let other = DatasetSpec { episodes_per_object: spec.episodes_per_object + 1, ..spec.clone() };
-    let err = DatasetWriter::open(resumed.path(), other).err().expect("another spec");
+    let Err(err) = DatasetWriter::open(resumed.path(), other) else { panic!("another spec was accepted") };
     assert!(matches!(err, DatasetError::SpecMismatch { .. }));
     // The differing field, one line, not the whole spec.
     let field = format!("`episodes_per_object`: {} -> {}", spec.episodes_per_object, spec.episodes_per_object + 1);

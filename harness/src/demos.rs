@@ -14,9 +14,13 @@ use std::sync::{Arc, mpsc};
 
 #[derive(Debug, Args)]
 pub struct DemosArgs {
-    /// Validate the dataset in DIR and print a summary instead of generating.
+    /// Validate the dataset in DIR and print a summary instead of generating: its structure, then
+    /// every image decoded and the statistics recomputed against meta/stats.json.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["style", "out"])]
     check: Option<PathBuf>,
+    /// With --check: the structural check only (metadata, schemas, row counts), for huge datasets.
+    #[arg(long, requires = "check")]
+    fast: bool,
     /// With --check: also write a contact sheet PNG of one episode's three views here.
     #[arg(long, value_name = "FILE", requires = "check")]
     sheet: Option<PathBuf>,
@@ -63,7 +67,12 @@ pub const DEFAULT_RETRY_SHARE: f64 = 0.25;
 
 pub fn run(args: DemosArgs) -> Result<()> {
     if let Some(dir) = &args.check {
-        return check(dir, args.sheet.as_ref(), args.episode);
+        return check(
+            dir,
+            args.sheet.as_ref(),
+            args.episode,
+            if args.fast { Depth::Structure } else { Depth::Content },
+        );
     }
     let (Some(style), Some(out)) = (args.style, args.out.clone()) else { bail!("--style and --out are required") };
     let objects: Vec<Object> = if args.objects == "all" {
@@ -106,7 +115,7 @@ pub fn run(args: DemosArgs) -> Result<()> {
     let mut writer = DatasetWriter::open(&out, spec.clone())?;
     if writer.is_complete() {
         println!("{} is already complete", out.display());
-        return check(&out, None, 0);
+        return check(&out, None, 0, Depth::Structure);
     }
     let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
     let total = (objects.len() * args.per_object) as u64;
@@ -141,7 +150,7 @@ pub fn run(args: DemosArgs) -> Result<()> {
     }
     writer.finish(&attempts)?;
     bar.finish();
-    check(&out, None, 0)
+    check(&out, None, 0, Depth::Structure)
 }
 
 /// The demos of one object still to make.
@@ -262,8 +271,22 @@ fn to_recording(episode: &DemoEpisode) -> Recording {
     Recording { object: episode.object, seed: episode.seed, frames, retries: episode.retries }
 }
 
-fn check(dir: &Path, sheet: Option<&PathBuf>, episode: usize) -> Result<()> {
+/// How deep `--check` looks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Depth {
+    /// What opening a dataset checks: metadata, schemas, row counts, finite statistics.
+    Structure,
+    /// Also every image decoded and the statistics recomputed from the frames.
+    Content,
+}
+
+fn check(dir: &Path, sheet: Option<&PathBuf>, episode: usize, depth: Depth) -> Result<()> {
     let dataset = Dataset::open(dir)?;
+    if depth == Depth::Content {
+        let bar = crate::progress::bar(dataset.episodes().len() as u64, "check", "per_sec").with_message("episodes");
+        dataset.verify_content(|_| bar.inc(1))?;
+        bar.finish_and_clear();
+    }
     let spec = dataset.spec();
     println!(
         "{}: {} {} demos, {} episodes, {} frames, {:.1} MB ({:.2} MB per episode), {}x{} images, actions: {}",
@@ -290,6 +313,13 @@ fn check(dir: &Path, sheet: Option<&PathBuf>, episode: usize) -> Result<()> {
             y["retried"].as_u64().unwrap_or(0)
         );
     }
+    println!(
+        "  checked: {}",
+        match depth {
+            Depth::Structure => "structure (metadata, schemas, row counts)",
+            Depth::Content => "structure, every image decoded, statistics recomputed",
+        }
+    );
     if let Some(path) = sheet {
         write_sheet(&dataset, episode, path)?;
         println!("wrote {} (episode {episode}: rows are the views, columns frames)", path.display());

@@ -115,3 +115,58 @@ fn a_folder_another_writer_holds_is_refused_and_left_as_it_was() {
     drop(held);
     assert_eq!(e2e::tree_bytes(&out), before, "nothing was written");
 }
+
+#[test]
+fn check_decodes_every_image_and_recomputes_the_statistics() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let good = tmp.path().join("good");
+    generate(&good, "teleop", "2");
+    let check = |dir: &Path, fast: bool| {
+        let mut args = vec!["demos", "--check", dir.to_str().expect("utf-8")];
+        if fast {
+            args.push("--fast");
+        }
+        run(&args)
+    };
+    check(&good, false).expect("an intact dataset passes");
+    let copy = |name: &str| {
+        let dir = tmp.path().join(name);
+        for (file, bytes) in e2e::tree_bytes(&good) {
+            let path = dir.join(file);
+            std::fs::create_dir_all(path.parent().expect("parent")).expect("dir");
+            std::fs::write(path, bytes).expect("write");
+        }
+        dir
+    };
+
+    // One flipped byte inside a PNG frame of a data file: the structure is intact.
+    let flipped = copy("flipped");
+    let data = flipped.join("data/chunk-000/file-001.parquet");
+    let mut bytes = std::fs::read(&data).expect("data file");
+    let png = bytes.windows(8).position(|w| w == b"\x89PNG\r\n\x1a\n").expect("a PNG frame");
+    let idat = png + bytes[png..].windows(4).position(|w| w == b"IDAT").expect("image data") + 8;
+    bytes[idat] ^= 0x5a;
+    std::fs::write(&data, &bytes).expect("write");
+    check(&flipped, true).expect("the structural check does not decode images");
+    let err = check(&flipped, false).expect_err("a corrupt frame");
+    assert!(err.contains("file-001.parquet") && err.contains("episode 2 (rows") && err.contains("PNG"), "{err}");
+
+    // Statistics that are finite but wrong.
+    let wrong = copy("wrong_stats");
+    let stats_path = wrong.join("meta/stats.json");
+    let mut stats: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&stats_path).expect("stats")).expect("json");
+    stats["observation.state"]["mean"][2] = serde_json::json!(0.5);
+    std::fs::write(&stats_path, serde_json::to_vec(&stats).expect("json")).expect("write");
+    check(&wrong, true).expect("finite statistics pass the structural check");
+    let err = check(&wrong, false).expect_err("wrong statistics");
+    assert!(err.contains("stats.json: `observation.state` mean[2] is 0.5, the frames give"), "{err}");
+
+    // A missing task table fails either check.
+    let no_tasks = copy("no_tasks");
+    std::fs::remove_file(no_tasks.join("meta/tasks.parquet")).expect("remove");
+    for fast in [true, false] {
+        let err = check(&no_tasks, fast).expect_err("no tasks");
+        assert!(err.contains("meta/tasks.parquet"), "{err}");
+    }
+}

@@ -10,6 +10,9 @@ use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
+/// A fingerprint of the sources, assets and locked dependencies that made this binary.
+pub const CODE_FINGERPRINT: &str = env!("JIF_CODE_FINGERPRINT");
+
 /// One evaluation cell: a method's policy, with or without touch, trained on `demos` robot demos
 /// and evaluated on one task and object.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -90,13 +93,22 @@ pub enum Artifact {
 }
 
 impl Artifact {
-    /// The key with the code version, as hashed and as written beside the artifact.
+    /// The key with the code's version and fingerprint (see build.rs), as hashed and as written
+    /// beside the artifact: other code never reuses it.
     pub fn key_json(&self) -> serde_json::Value {
-        serde_json::json!({ "jif_bench": env!("CARGO_PKG_VERSION"), "artifact": self })
+        self.key_json_of(CODE_FINGERPRINT)
+    }
+
+    fn key_json_of(&self, code: &str) -> serde_json::Value {
+        serde_json::json!({ "jif_bench": env!("CARGO_PKG_VERSION"), "code": code, "artifact": self })
     }
 
     pub fn hash(&self) -> String {
-        format!("{:016x}", scenarios::fingerprint(self.key_json().to_string().as_bytes()))
+        Self::hash_of(&self.key_json())
+    }
+
+    fn hash_of(key: &serde_json::Value) -> String {
+        format!("{:016x}", scenarios::fingerprint(key.to_string().as_bytes()))
     }
 
     fn kind(&self) -> &'static str {
@@ -371,5 +383,11 @@ mod tests {
             same_encoder(&plan)[..same_encoder(&plan).len() - 1],
             same_encoder(&other)[..same_encoder(&other).len() - 1]
         );
+        // Other code never reuses an artifact: the key carries the code's fingerprint.
+        let policy = plan.artifact(&plan.policy_of(cell)).expect("policy");
+        assert_eq!(policy.key_json()["code"], CODE_FINGERPRINT);
+        assert!(CODE_FINGERPRINT.len() == 16 && CODE_FINGERPRINT.chars().all(|c| c.is_ascii_hexdigit()));
+        let changed = Artifact::hash_of(&policy.key_json_of("0000000000000000"));
+        assert_ne!(changed, policy.hash(), "changed code, same cache entry");
     }
 }

@@ -242,11 +242,12 @@ fn report_md(
     let mut md = format!("# JIF bench sweep ({:?} preset)\n\n", config.preset);
     let _ = writeln!(
         md,
-        "JIF bench {} (candle 0.11.1, MuJoCo 3.17.0). {} cells, {} trials each; evaluation seeds are \
+        "JIF bench {} (code fingerprint {}; candle 0.11.1, MuJoCo 3.17.0). {} cells, {} trials each; evaluation seeds are \
          `episode_seed(eval, {}, object, trial)`, disjoint from demo and training seeds; every row of \
          trials.csv records its seed. {} artifacts or trials at a time, the cores shared among them \
          (CANDLE_NUM_THREADS={}, RAYON_NUM_THREADS={}).\n",
         env!("CARGO_PKG_VERSION"),
+        super::grid::CODE_FINGERPRINT,
         cells.len(),
         config.trials,
         config.seed,
