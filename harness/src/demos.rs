@@ -89,8 +89,13 @@ pub fn run(args: DemosArgs) -> Result<()> {
     if args.per_object == 0 || args.episodes_per_file == 0 {
         bail!("--per-object and --episodes-per-file must be at least 1");
     }
-    if args.per_object > MAX_PER_OBJECT {
-        bail!("--per-object {} must be at most {MAX_PER_OBJECT}", args.per_object);
+    for (flag, value) in [("--per-object", args.per_object), ("--episodes-per-file", args.episodes_per_file)] {
+        if value > MAX_PER_OBJECT {
+            bail!("{flag} {value} must be at most {MAX_PER_OBJECT}");
+        }
+    }
+    if let Some(threads) = args.threads.filter(|&t| t == 0 || t > crate::MAX_THREADS) {
+        bail!("--threads {threads} must be in 1..={}", crate::MAX_THREADS);
     }
     let sim_config = SimConfig { image_width: args.image_size, image_height: args.image_size, ..SimConfig::default() };
     sim_config.validate()?;

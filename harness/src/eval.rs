@@ -209,6 +209,9 @@ pub fn trials_csv(rows: &[Trial]) -> String {
 
 pub fn run(args: EvalArgs) -> Result<()> {
     let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if threads == 0 || threads > crate::MAX_THREADS {
+        bail!("--threads {threads} must be in 1..={}", crate::MAX_THREADS);
+    }
     let plan = EvalPlan {
         policy: args.policy.clone(),
         task: args.task,

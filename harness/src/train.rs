@@ -214,6 +214,35 @@ impl Budget {
     }
 }
 
+impl TrainPlan {
+    /// Refuses numbers out of range before any data is read, naming the flag and the range.
+    pub fn validate(&self) -> Result<()> {
+        use policies::training::{MAX_BATCH, MAX_STEPS};
+        let (steps, max_steps, epochs) = match self.budget {
+            Budget::Steps(steps) => (steps, MAX_STEPS, 1),
+            Budget::Epochs { epochs, max_steps } => (1, max_steps, epochs),
+        };
+        for (flag, value, max) in [
+            ("--steps", steps, MAX_STEPS),
+            ("--max-steps", max_steps, MAX_STEPS),
+            ("--epochs", epochs, 1_000_000),
+            ("--batch", self.batch as u64, MAX_BATCH as u64),
+            ("--checkpoints", self.checkpoints, 10_000),
+        ] {
+            if !(1..=max).contains(&value) {
+                bail!("{flag} {value} must be in 1..={max}");
+            }
+        }
+        if self.validation_episodes > 10_000 {
+            bail!("--val-episodes {} must be at most 10000", self.validation_episodes);
+        }
+        if !(self.lr > 0.0 && self.lr < 1.0) {
+            bail!("--lr {} must be in (0, 1)", self.lr);
+        }
+        Ok(())
+    }
+}
+
 /// Trains a policy on the first `demos` episodes of `dataset` into `out`, validating it on the
 /// dataset's last `plan.validation_episodes`, showing progress.
 pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, label: &str) -> Result<TrainSummary> {
@@ -403,6 +432,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         seed: args.seed,
         checkpoints: args.checkpoints,
     };
+    plan.validate()?;
     let dataset = Dataset::open(&args.data)?;
     let _lock = scenarios::FolderLock::acquire(&args.out)?;
     let summary = train(&plan, &dataset, args.demos, &args.out, "train")?;

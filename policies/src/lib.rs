@@ -36,7 +36,7 @@ pub mod probe;
 pub mod rng;
 pub mod tcl;
 pub mod train;
-mod training;
+pub mod training;
 pub mod unet;
 pub mod validation;
 

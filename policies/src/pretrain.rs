@@ -55,10 +55,8 @@ impl PretrainConfig {
 
     pub fn validate(&self) -> Result<()> {
         self.jif.validate()?;
-        if self.batch_size < 2 {
-            return Err(PolicyError::Config(format!("batch_size {} must be at least 2", self.batch_size)));
-        }
-        training::check_schedule(self.steps, self.checkpoint_every, self.optimizer.lr)
+        // Pairs at least: the covariance and contrastive terms compare samples of a batch.
+        training::check_schedule(self.steps, self.checkpoint_every, self.batch_size, 2, self.optimizer.lr)
     }
 }
 

@@ -204,11 +204,8 @@ impl TrainConfig {
         if self.image_size.0 == 0 || self.image_size.1 == 0 {
             return Err(PolicyError::Config(format!("image size {:?} must be positive", self.image_size)));
         }
-        if self.batch_size == 0 {
-            return Err(PolicyError::Config("batch_size must be positive".into()));
-        }
         self.validation.validate()?;
-        training::check_schedule(self.steps, self.checkpoint_every, self.optimizer.lr)
+        training::check_schedule(self.steps, self.checkpoint_every, self.batch_size, 1, self.optimizer.lr)
     }
 }
 

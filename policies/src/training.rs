@@ -57,14 +57,26 @@ pub(crate) fn finite_loss(loss: &candle_core::Tensor, step: u64) -> Result<f64> 
     if value.is_finite() { Ok(value) } else { Err(PolicyError::NonFinite { step, what: "the loss".into() }) }
 }
 
-/// Checks the settings every training loop shares: positive step counts and a positive, finite
-/// learning rate.
-pub(crate) fn check_schedule(steps: u64, checkpoint_every: u64, lr: f64) -> Result<()> {
-    if steps == 0 || checkpoint_every == 0 {
-        return Err(PolicyError::Config("steps and checkpoint_every must be positive".into()));
+/// The most optimiser steps of a run: far past any budget here, and a bound that keeps step
+/// arithmetic and schedules in range.
+pub const MAX_STEPS: u64 = 100_000_000;
+
+/// The largest batch: far past what fits in memory at the paper's sizes.
+pub const MAX_BATCH: usize = 65_536;
+
+/// Checks the settings every training loop shares, naming the field and its allowed range: step
+/// counts in 1..=MAX_STEPS, a batch in `min_batch..=MAX_BATCH`, a learning rate in (0, 1).
+pub fn check_schedule(steps: u64, checkpoint_every: u64, batch: usize, min_batch: usize, lr: f64) -> Result<()> {
+    for (name, value) in [("steps", steps), ("checkpoint_every", checkpoint_every)] {
+        if !(1..=MAX_STEPS).contains(&value) {
+            return Err(PolicyError::Config(format!("{name} {value} must be in 1..={MAX_STEPS}")));
+        }
     }
-    if !(lr > 0.0 && lr.is_finite()) {
-        return Err(PolicyError::Config(format!("learning rate {lr} must be positive")));
+    if !(min_batch..=MAX_BATCH).contains(&batch) {
+        return Err(PolicyError::Config(format!("batch_size {batch} must be in {min_batch}..={MAX_BATCH}")));
+    }
+    if !(lr > 0.0 && lr < 1.0) {
+        return Err(PolicyError::Config(format!("learning rate {lr} must be in (0, 1)")));
     }
     Ok(())
 }

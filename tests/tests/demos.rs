@@ -98,6 +98,13 @@ fn bad_demo_requests_are_refused_before_anything_is_written() {
         demos(&["--per-object", "18446744073709551615"]).contains("--per-object 18446744073709551615 must be at most")
     );
     assert!(demos(&["--retry-share", "1.5"]).contains("retry share 1.5 must be in [0, 1]"));
+    assert!(
+        demos(&["--threads", "18446744073709551615"]).contains("--threads 18446744073709551615 must be in 1..=4096")
+    );
+    assert!(
+        demos(&["--episodes-per-file", "18446744073709551615"])
+            .contains("--episodes-per-file 18446744073709551615 must be at most")
+    );
     assert!(!out.exists(), "nothing written");
 }
 

@@ -83,6 +83,17 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
         .expect_err("a name twice");
     assert!(err.contains("`jif` is named twice"), "{err}");
 
+    // Numbers out of range are refused before any work, with the field and its range.
+    let unused = tmp.path().join("unused");
+    let bounds = |flag: &str, value: &str| {
+        run(&["pretrain", "--data", data_arg, flag, value, "--out", unused.to_str().expect("utf-8")])
+            .expect_err("out of range")
+    };
+    assert!(bounds("--steps", "18446744073709551615").contains("steps 18446744073709551615 must be in 1..=100000000"));
+    assert!(bounds("--batch", "1").contains("batch_size 1 must be in 2..=65536"));
+    assert!(bounds("--lr", "3").contains("learning rate 3 must be in (0, 1)"));
+    assert!(!unused.join("losses.csv").exists(), "nothing trained");
+
     let err =
         run(&["pretrain", "--data", tmp.path().to_str().expect("utf-8"), "--out", "unused"]).expect_err("no dataset");
     assert!(err.contains("not a dataset"), "{err}");

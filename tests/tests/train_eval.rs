@@ -56,6 +56,18 @@ fn policies_train_on_teleop_demos_in_every_encoder_mode_and_run_in_closed_loop()
     assert!(err.contains("initial weights"), "{err}");
     let err = train(&["--encoder", "none"], "dp").expect_err("other initial weights in the same folder");
     assert!(err.contains("another config"), "{err}");
+    // Numbers out of range, refused before any data is read.
+    for (flag, value, message) in [
+        ("--steps", "18446744073709551615", "--steps 18446744073709551615 must be in 1..=100000000"),
+        ("--batch", "100000", "--batch 100000 must be in 1..=65536"),
+        ("--lr", "2", "--lr 2 must be in (0, 1)"),
+    ] {
+        let out = p("bounds");
+        let args = ["train", "--data", &teleop, "--demos", "2", "--encoder", "state", flag, value, "--out", &out];
+        let err = run(&args).expect_err(flag);
+        assert!(err.contains(message), "{err}");
+    }
+    assert!(!tmp.path().join("bounds").exists(), "nothing written");
     let err = train(&["--encoder", &p("jif"), "--demos", "9"], "many").expect_err("more demos than episodes");
     assert!(err.contains("--demos 9 must be in 1..=3"), "{err}");
     let err = train(&["--encoder", &p("jif"), "--demos", "4"], "many").expect_err("the held-out episode too");

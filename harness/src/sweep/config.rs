@@ -319,7 +319,7 @@ impl SweepConfig {
             ("end_to_end_steps", self.end_to_end_steps, 100_000_000),
             ("pretrain_batch", self.pretrain_batch as u64, 65_536),
             ("train_batch", self.train_batch as u64, 65_536),
-            ("threads", self.threads as u64, 4096),
+            ("threads", self.threads as u64, crate::MAX_THREADS as u64),
             ("validation_demos", self.validation_demos as u64, 10_000),
         ];
         for (name, value, max) in bounded {
