@@ -141,6 +141,9 @@ pub fn run(args: PretrainArgs) -> Result<()> {
         MethodArg::Jif => Method::Jif,
         MethodArg::Tcl => Method::Tcl,
     };
+    if !(args.lr > 0.0 && args.lr < 1.0) {
+        bail!("--lr {} must be in (0, 1)", args.lr);
+    }
     let mut config = PretrainConfig::new(method, encoder);
     config.steps = args.steps;
     config.batch_size = args.batch;

@@ -136,6 +136,44 @@ impl ObsEncoder {
     }
 }
 
+/// Standardisation of a frozen encoder's latents (mean 0, std 1 per dimension over the training
+/// frames), so that the policy's conditioning sees every dimension at one scale whatever the
+/// pre-training left it at.
+#[derive(Debug, Clone)]
+pub struct LatentStandardiser {
+    mean: Tensor,
+    std: Tensor,
+}
+
+impl LatentStandardiser {
+    /// The statistics of the rows `frames` of `latents` [N, d].
+    fn fit(latents: &Tensor, frames: impl Iterator<Item = usize>) -> Result<Self> {
+        let index: Vec<u32> = frames.map(|i| i as u32).collect();
+        if index.len() < 2 {
+            return Err(PolicyError::Config("standardising latents needs at least 2 training frames".into()));
+        }
+        let n = index.len();
+        let rows = latents.index_select(&Tensor::from_vec(index, n, latents.device())?, 0)?;
+        let mean = rows.mean_keepdim(0)?;
+        let variance = rows.broadcast_sub(&mean)?.sqr()?.mean_keepdim(0)?;
+        // A constant dimension stays at zero instead of blowing up.
+        let std = variance.sqrt()?.maximum(1e-6)?;
+        Ok(Self { mean, std })
+    }
+
+    fn apply(&self, latents: &Tensor) -> Result<Tensor> {
+        Ok(latents.broadcast_sub(&self.mean)?.broadcast_div(&self.std)?)
+    }
+
+    fn tensors(&self) -> BTreeMap<String, Tensor> {
+        BTreeMap::from([("mean".to_owned(), self.mean.clone()), ("std".to_owned(), self.std.clone())])
+    }
+
+    fn from_group(group: &BTreeMap<String, Tensor>) -> Option<Self> {
+        Some(Self { mean: group.get("mean")?.clone(), std: group.get("std")?.clone() })
+    }
+}
+
 /// Per-taxel standardisation from dataset statistics.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TactileNorm {
@@ -454,7 +492,8 @@ pub fn train_policy(
                     latents
                 }
             };
-            frozen = Some((params, latents));
+            let standardiser = LatentStandardiser::fit(&latents, demos.training_frames())?;
+            frozen = Some((params, standardiser.apply(&latents)?, standardiser));
         }
         setup => {
             let encoder = ObsEncoder::new(setup, policy.params.var_builder().pp("obs_encoder"))?;
@@ -484,7 +523,7 @@ pub fn train_policy(
     }
     // Training reads the trained encoder; validation, like the saved policy, the EMA one.
     let (features, ema_features) = match (&frozen, &encoders) {
-        (Some((_, latents)), _) => (Features::Cached(latents), Features::Cached(latents)),
+        (Some((_, latents, _)), _) => (Features::Cached(latents), Features::Cached(latents)),
         (None, Some((encoder, ema))) => (Features::Encoded(encoder), Features::Encoded(ema)),
         (None, None) => return Err(PolicyError::Config("no encoder was built".into())),
     };
@@ -629,9 +668,13 @@ pub fn train_policy(
     }
     let ema = policy.ema_params.tensors()?;
     let mut groups = vec![("policy", &ema)];
-    let frozen_weights = frozen.as_ref().map(|(params, _)| params.tensors()).transpose()?;
+    let frozen_weights = frozen.as_ref().map(|(params, _, _)| params.tensors()).transpose()?;
     if let Some(weights) = &frozen_weights {
         groups.push(("frozen_encoder", weights));
+    }
+    let standardiser = frozen.as_ref().map(|(_, _, standardiser)| standardiser.tensors());
+    if let Some(tensors) = &standardiser {
+        groups.push(("latent_standardiser", tensors));
     }
     let state = TrainingState { step: optimizer.step_count(), rng: rng.state() };
     checkpoint::save(&out.join("policy.safetensors"), config, &state, &groups)?;
@@ -650,6 +693,8 @@ pub struct PolicyRunner {
     config: TrainConfig,
     policy: DiffusionPolicy,
     encoder: ObsEncoder,
+    /// A frozen encoder's latent standardisation, as trained with.
+    standardiser: Option<LatentStandardiser>,
     history: VecDeque<Tensor>,
     queue: VecDeque<Vec<f32>>,
     rng: Rng,
@@ -675,11 +720,23 @@ impl PolicyRunner {
             }
             setup => ObsEncoder::new(setup, policy.ema_params.var_builder().pp("obs_encoder"))?,
         };
+        let standardiser = match &config.encoder {
+            EncoderSetup::Frozen(_) => {
+                Some(ckpt.group("latent_standardiser").ok().and_then(LatentStandardiser::from_group).ok_or_else(
+                    || PolicyError::Checkpoint {
+                        path: path.to_owned(),
+                        problem: "a frozen-encoder policy without its latent standardiser".into(),
+                    },
+                )?)
+            }
+            _ => None,
+        };
         policy.ema_params.load_tensors(ckpt.group("policy")?)?;
         Ok(Self {
             config,
             policy,
             encoder,
+            standardiser,
             history: VecDeque::new(),
             queue: VecDeque::new(),
             rng: Rng::new(0),
@@ -743,7 +800,13 @@ impl PolicyRunner {
         let proprio =
             stats.proprio.normalize(&Tensor::from_vec(proprio.to_vec(), (1, proprio.len()), &Device::Cpu)?)?;
         let step = match self.encoder.forward(input)? {
-            Some(features) => Tensor::cat(&[features.detach(), proprio], 1)?,
+            Some(features) => {
+                let features = match &self.standardiser {
+                    Some(standardiser) => standardiser.apply(&features.detach())?,
+                    None => features.detach(),
+                };
+                Tensor::cat(&[features, proprio], 1)?
+            }
             None => proprio,
         };
         if self.history.is_empty() {
@@ -770,5 +833,24 @@ impl PolicyRunner {
             self.chunks += 1;
         }
         self.queue.pop_front().ok_or_else(|| PolicyError::Config("the policy produced no actions".into()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn latents_are_standardised_on_the_training_frames_and_constant_ones_stay_at_zero() -> Result<()> {
+        // Three frames: two for training, one (far off) held out. Column 1 is constant.
+        let latents = Tensor::new(&[[1.0f32, 5.0], [3.0, 5.0], [100.0, 5.0]], &Device::Cpu)?;
+        let standardiser = LatentStandardiser::fit(&latents, [0, 1].into_iter())?;
+        let out = standardiser.apply(&latents)?.to_vec2::<f32>()?;
+        assert_eq!(out[0], vec![-1.0, 0.0]);
+        assert_eq!(out[1], vec![1.0, 0.0]);
+        assert_eq!(out[2], vec![98.0, 0.0], "held-out frames use the training statistics");
+        let restored = LatentStandardiser::from_group(&standardiser.tensors()).expect("group");
+        assert_eq!(restored.apply(&latents)?.to_vec2::<f32>()?, out);
+        Ok(())
     }
 }

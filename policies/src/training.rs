@@ -65,7 +65,8 @@ pub const MAX_STEPS: u64 = 100_000_000;
 pub const MAX_BATCH: usize = 65_536;
 
 /// Checks the settings every training loop shares, naming the field and its allowed range: step
-/// counts in 1..=MAX_STEPS, a batch in `min_batch..=MAX_BATCH`, a learning rate in (0, 1).
+/// counts in 1..=MAX_STEPS, a batch in `min_batch..=MAX_BATCH`, a positive, finite learning rate
+/// (the command lines bound it further).
 pub fn check_schedule(steps: u64, checkpoint_every: u64, batch: usize, min_batch: usize, lr: f64) -> Result<()> {
     for (name, value) in [("steps", steps), ("checkpoint_every", checkpoint_every)] {
         if !(1..=MAX_STEPS).contains(&value) {
@@ -75,8 +76,8 @@ pub fn check_schedule(steps: u64, checkpoint_every: u64, batch: usize, min_batch
     if !(min_batch..=MAX_BATCH).contains(&batch) {
         return Err(PolicyError::Config(format!("batch_size {batch} must be in {min_batch}..={MAX_BATCH}")));
     }
-    if !(lr > 0.0 && lr < 1.0) {
-        return Err(PolicyError::Config(format!("learning rate {lr} must be in (0, 1)")));
+    if !(lr > 0.0 && lr.is_finite()) {
+        return Err(PolicyError::Config(format!("learning rate {lr} must be positive and finite")));
     }
     Ok(())
 }

@@ -91,7 +91,7 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
     };
     assert!(bounds("--steps", "18446744073709551615").contains("steps 18446744073709551615 must be in 1..=100000000"));
     assert!(bounds("--batch", "1").contains("batch_size 1 must be in 2..=65536"));
-    assert!(bounds("--lr", "3").contains("learning rate 3 must be in (0, 1)"));
+    assert!(bounds("--lr", "3").contains("--lr 3 must be in (0, 1)"));
     assert!(!unused.join("losses.csv").exists(), "nothing trained");
 
     let err =
