@@ -160,7 +160,9 @@ impl SweepConfig {
             seed: 0,
             image_size: 32,
             methods: Method::ALL.to_vec(),
-            human_demos_per_object: 20,
+            // Human demos are cheap, and more of them keep more of the object in the encoders
+            // (docs/representations.md).
+            human_demos_per_object: 100,
             robot_demos: vec![2, 5, 10, 20, 50],
             generalization_demos: 50,
             objects: Task::Grasp.objects().to_vec(),
