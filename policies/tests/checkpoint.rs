@@ -147,6 +147,15 @@ fn bad_checkpoints_are_refused_with_the_file_named() {
     let err = checkpoint::load(&flipped, &Device::Cpu).expect_err("a flipped byte");
     assert!(err.to_string().contains("flipped.safetensors: corrupt tensor bytes (checksum"), "{err}");
 
+    // A checkpoint of an older format: refused with what to do.
+    let older = dir.path().join("older.safetensors");
+    let metadata = std::collections::HashMap::from([("format".to_owned(), "jif-bench-checkpoint/1".to_owned())]);
+    let tensor = Tensor::ones(3, candle_core::DType::F32, &Device::Cpu).expect("t");
+    let bytes_of_older = safetensors::serialize([("model/w", &tensor)], Some(metadata)).expect("encode");
+    std::fs::write(&older, bytes_of_older).expect("write");
+    let err = checkpoint::load(&older, &Device::Cpu).expect_err("older format");
+    assert!(err.to_string().contains("written by another version of JIF bench (jif-bench-checkpoint/1"), "{err}");
+
     for path in [&truncated, &garbage, &foreign, &dir.path().join("missing.safetensors")] {
         let err = checkpoint::load(path, &Device::Cpu).expect_err("bad checkpoint");
         assert!(matches!(&err, PolicyError::Checkpoint { path: p, .. } if p == path), "{err}");

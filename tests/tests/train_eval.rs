@@ -136,4 +136,16 @@ fn policies_train_on_teleop_demos_in_every_encoder_mode_and_run_in_closed_loop()
         std::fs::read_to_string(tmp.path().join("eval_dp/trials.csv")).expect("two threads"),
         "the rows do not depend on the thread count"
     );
+    // Bad evaluation requests, refused before any rollout.
+    let bad = p("eval_bad");
+    for (flag, value, message) in [
+        ("--trials", "18446744073709551615", "--trials 18446744073709551615 must be in 1..=1000000"),
+        ("--threads", "0", "--threads 0 must be in 1..=4096"),
+        ("--actions-executed", "99", "actions executed per chunk 99 must be in 1..=16"),
+    ] {
+        let err = run(&["eval", "--policy", &p("state"), flag, value, "--out", &bad]).expect_err(flag);
+        assert!(err.contains(message), "{err}");
+    }
+    let err = run(&["eval", "--policy", &p("missing"), "--out", &bad]).expect_err("no policy");
+    assert!(err.contains("missing"), "{err}");
 }
