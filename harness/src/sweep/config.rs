@@ -7,6 +7,11 @@ use scenarios::{ActionTargets, Object, Task};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
+/// The preset files, built into the binary.
+const QUICK: &str = include_str!("../../../configs/quick.toml");
+const SMOKE: &str = include_str!("../../../configs/smoke.toml");
+const PAPER: &str = include_str!("../../../configs/paper.toml");
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Preset {
@@ -34,8 +39,6 @@ pub enum Method {
 }
 
 impl Method {
-    pub const ALL: [Method; 4] = [Method::Dp, Method::DpTcl, Method::DpJif, Method::DpState];
-
     /// The paper's name.
     pub fn label(self) -> &'static str {
         match self {
@@ -154,78 +157,16 @@ pub enum ModelSize {
 }
 
 impl SweepConfig {
-    pub fn preset(preset: Preset) -> Self {
-        let quick = Self {
-            preset,
-            seed: 0,
-            image_size: 32,
-            methods: Method::ALL.to_vec(),
-            // Human demos are cheap, and more of them keep more of the object in the encoders
-            // (docs/representations.md).
-            human_demos_per_object: 100,
-            robot_demos: vec![2, 5, 10, 20, 50],
-            generalization_demos: 50,
-            objects: Task::Grasp.objects().to_vec(),
-            trials: 15,
-            tactile_ablation: true,
-            ablation_demos: vec![20],
-            human_peg_demos: 40,
-            model: ModelSize::Small,
-            pretrain_steps: 1500,
-            pretrain_batch: 16,
-            pretrain_lr: 3e-4,
-            jif_objective: JifObjective::AntiCollapse,
-            retry_share: crate::demos::DEFAULT_RETRY_SHARE,
-            validation_demos: crate::train::DEFAULT_VALIDATION_EPISODES,
-            action_targets: ActionTargets::Absolute,
-            train_epochs: crate::train::DEFAULT_EPOCHS,
-            train_steps: crate::train::DEFAULT_MAX_STEPS,
-            end_to_end_epochs: 30,
-            end_to_end_steps: 600,
-            patience: 0,
-            train_batch: 64,
-            train_lr: 1e-3,
-            gifs_per_cell: 1,
-            threads: 2,
+    /// A preset, read from its file in `configs/` (built into the binary): quick.toml holds
+    /// every field, smoke.toml and paper.toml what they change.
+    pub fn preset(preset: Preset) -> Result<Self> {
+        let quick: toml::Table = toml::from_str(QUICK)?;
+        let overrides = match preset {
+            Preset::Quick => return Self::merged(quick, toml::Table::new()),
+            Preset::Smoke => SMOKE,
+            Preset::Paper => PAPER,
         };
-        match preset {
-            Preset::Quick => quick,
-            Preset::Smoke => Self {
-                image_size: 16,
-                human_demos_per_object: 2,
-                robot_demos: vec![1, 3],
-                generalization_demos: 3,
-                objects: vec![Object::Eggplant, Object::Lego],
-                trials: 2,
-                ablation_demos: vec![2],
-                human_peg_demos: 2,
-                pretrain_steps: 4,
-                pretrain_batch: 4,
-                validation_demos: 1,
-                train_steps: 6,
-                end_to_end_steps: 6,
-                train_batch: 4,
-                ..quick
-            },
-            Preset::Paper => Self {
-                image_size: 64,
-                human_demos_per_object: 1000,
-                robot_demos: vec![1, 2, 5, 10, 20, 50, 100, 200],
-                ablation_demos: vec![10, 50, 100],
-                human_peg_demos: 1000,
-                model: ModelSize::Paper,
-                pretrain_steps: 20_000,
-                pretrain_batch: 64,
-                train_steps: 20_000,
-                end_to_end_epochs: crate::train::DEFAULT_EPOCHS,
-                end_to_end_steps: 20_000,
-                train_batch: 64,
-                train_lr: 1e-4,
-                gifs_per_cell: 3,
-                threads: std::thread::available_parallelism().map_or(2, |n| n.get()),
-                ..quick
-            },
-        }
+        Self::merged(quick, toml::from_str(overrides)?)
     }
 
     /// The preset named in `toml` (or `fallback`), with every field the file sets overridden.
@@ -236,17 +177,25 @@ impl SweepConfig {
                 .map_err(|e| anyhow::anyhow!("preset: {e} (expected smoke, quick or paper)"))?,
             None => fallback,
         };
-        let mut merged = toml::Table::try_from(Self::preset(preset))?;
-        for (key, value) in table {
-            if !merged.contains_key(&key) {
+        Self::merged(toml::Table::try_from(Self::preset(preset)?)?, table)
+    }
+
+    /// `base` with every key of `overrides` replaced, refusing keys `base` lacks; `threads = 0`
+    /// becomes this machine's core count.
+    fn merged(mut base: toml::Table, overrides: toml::Table) -> Result<Self> {
+        for (key, value) in overrides {
+            if !base.contains_key(&key) {
                 bail!(
                     "unknown config key `{key}`; known keys: {}",
-                    merged.keys().cloned().collect::<Vec<_>>().join(", ")
+                    base.keys().cloned().collect::<Vec<_>>().join(", ")
                 );
             }
-            merged.insert(key, value);
+            base.insert(key, value);
         }
-        let config: Self = merged.try_into()?;
+        let mut config: Self = base.try_into()?;
+        if config.threads == 0 {
+            config.threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+        }
         Ok(config)
     }
 
@@ -362,12 +311,27 @@ mod tests {
     #[test]
     fn every_preset_validates_and_toml_overrides_fields() {
         for preset in [Preset::Smoke, Preset::Quick, Preset::Paper] {
-            SweepConfig::preset(preset).validate().expect("preset is valid");
+            let config = SweepConfig::preset(preset).expect("preset parses");
+            config.validate().expect("preset is valid");
+            assert_eq!(config.preset, preset, "{preset:?}'s file names it");
         }
+        // The quick preset trains with `harness train`'s own defaults.
+        let quick = SweepConfig::preset(Preset::Quick).expect("quick");
+        assert_eq!(
+            (quick.train_epochs, quick.train_steps, quick.validation_demos, quick.retry_share),
+            (
+                crate::train::DEFAULT_EPOCHS,
+                crate::train::DEFAULT_MAX_STEPS,
+                crate::train::DEFAULT_VALIDATION_EPISODES,
+                crate::demos::DEFAULT_RETRY_SHARE
+            )
+        );
+        let paper = SweepConfig::preset(Preset::Paper).expect("paper");
+        assert_eq!(paper.threads, std::thread::available_parallelism().map_or(2, |n| n.get()), "0 = every core");
         let config = SweepConfig::from_toml("preset = \"smoke\"\ntrials = 4\nrobot_demos = [1, 2]\n", Preset::Quick)
             .expect("parse");
         assert_eq!((config.preset, config.trials, config.robot_demos.clone()), (Preset::Smoke, 4, vec![1, 2]));
-        assert_eq!(config.image_size, SweepConfig::preset(Preset::Smoke).image_size);
+        assert_eq!(config.image_size, SweepConfig::preset(Preset::Smoke).expect("smoke").image_size);
         let round_trip = toml::to_string(&config).expect("to toml");
         assert_eq!(SweepConfig::from_toml(&round_trip, Preset::Quick).expect("reparse"), config);
     }

@@ -348,7 +348,7 @@ mod tests {
 
     #[test]
     fn cells_are_shared_between_figures_and_artifacts_change_with_their_config() {
-        let config = SweepConfig::preset(Preset::Quick);
+        let config = SweepConfig::preset(Preset::Quick).expect("quick");
         let plan = Plan::new(&config);
         // Curve: 4 methods (the oracle too) x 5 counts; table: 4 x 4 more objects; ablation: 2
         // tasks x 2 touch conditions x 1 count, less the grasp cell without touch in the curve.

@@ -30,12 +30,12 @@ pub struct SweepArgs {
     /// A TOML file overriding any field of the preset (it may name its own `preset`).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// Results folder (default: a fresh folder under reports/runs/). Run the same command with the
+    /// Results folder (default: a fresh folder under runs/). Run the same command with the
     /// same --out to resume.
     #[arg(long)]
     out: Option<PathBuf>,
     /// Where demos, encoders and policies are cached, by a hash of their config.
-    #[arg(long, default_value = "reports/cache")]
+    #[arg(long, default_value = "cache")]
     cache: PathBuf,
     /// Run only slice I of N (0-based) of the evaluation cells; merge with `harness aggregate`.
     #[arg(long, value_name = "I/N")]
@@ -359,14 +359,14 @@ pub fn run(args: SweepArgs) -> Result<()> {
             let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
             SweepConfig::from_toml(&text, args.preset).with_context(|| format!("in {}", file.display()))?
         }
-        None => SweepConfig::preset(args.preset),
+        None => SweepConfig::preset(args.preset)?,
     };
     config.validate()?;
     let out = match args.out {
         Some(out) => out,
         None => {
             let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-            PathBuf::from(format!("reports/runs/{:?}-{stamp}", config.preset).to_lowercase())
+            PathBuf::from(format!("runs/{:?}-{stamp}", config.preset).to_lowercase())
         }
     };
     let _lock = scenarios::FolderLock::acquire(&out)?;
