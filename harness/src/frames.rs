@@ -15,6 +15,8 @@ pub struct Frames {
     pub state: Vec<Vec<f32>>,
     /// Per frame, the privileged scene state (`observation.environment_state`).
     pub environment: Vec<Vec<f32>>,
+    /// Per frame, its demonstration phase (for probes and pictures; the methods never read it).
+    pub phases: Vec<scenarios::Phase>,
     /// Per frame, the action taken (teleop datasets only).
     pub actions: Option<Vec<Vec<f32>>>,
     /// `(first frame, length)` per episode.
@@ -44,6 +46,7 @@ impl Frames {
             tactile: Vec::new(),
             state: Vec::new(),
             environment: Vec::new(),
+            phases: Vec::new(),
             actions: spec.has_actions().then(Vec::new),
             episodes: Vec::new(),
             tactile_norm,
@@ -59,6 +62,7 @@ impl Frames {
                 frames.tactile.push(frames.tactile_norm.apply(&frame.tactile));
                 frames.state.push(frame.state.to_vec());
                 frames.environment.push(frame.environment_state.to_vec());
+                frames.phases.push(frame.phase);
                 if let Some(actions) = &mut frames.actions {
                     let action =
                         frame.action.with_context(|| format!("episode {episode} has a frame without action"))?;

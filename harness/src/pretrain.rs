@@ -180,5 +180,11 @@ pub fn run(args: PretrainArgs) -> Result<()> {
     })?;
     bar.finish();
     println!("wrote {}: encoder.safetensors, checkpoint.safetensors, losses.csv, config.json", args.out.display());
+    // What the encoder keeps of its own data, beside raw pixels and a random encoder.
+    let name = label.trim_start_matches("pretrain ").to_uppercase();
+    if let Some(results) = crate::probe::probe_pretrained(&args.data, &args.out, &name)? {
+        print!("{}", crate::probe::markdown(&results));
+        println!("wrote {}: probe.json, probe.md, probe.png", args.out.display());
+    }
     Ok(())
 }

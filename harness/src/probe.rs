@@ -22,6 +22,9 @@ pub const TARGETS: [&str; 8] = ["object_x", "object_y", "cos_2yaw", "sin_2yaw", 
 /// Principal components of the raw-pixel reference.
 pub const PIXEL_COMPONENTS: usize = 64;
 
+/// The most frames the pixel PCA is fitted on.
+const PCA_FIT_FRAMES: usize = 4000;
+
 /// Frames encoded at once.
 const BATCH: usize = 64;
 
@@ -66,6 +69,8 @@ pub struct ProbePlan {
     /// Episodes held out for scoring, and which.
     pub test_episodes: usize,
     pub held_out: HeldOut,
+    /// Probe at most this many episodes, spread over the dataset (all when None).
+    pub max_episodes: Option<usize>,
     pub out: PathBuf,
 }
 
@@ -153,6 +158,7 @@ impl ProbeArgs {
             sources,
             test_episodes: self.test_episodes,
             held_out: self.held_out,
+            max_episodes: None,
             out: self.out,
         })
     }
@@ -197,11 +203,13 @@ fn encode_all(frames: &Frames, encode: impl Fn(&EncoderInput) -> Result<Tensor>)
 fn features_of(source: &FeatureSource, frames: &Frames, train_rows: &[usize]) -> Result<Vec<Vec<f64>>> {
     match source {
         FeatureSource::Pixels { components } => {
-            let pixels: Vec<Vec<f32>> =
-                frames.images.iter().map(|bytes| bytes.iter().map(|&b| f32::from(b) / 255.0).collect()).collect();
-            let fit: Vec<Vec<f32>> = train_rows.iter().map(|&i| pixels[i].clone()).collect();
+            let pixels = |i: usize| -> Vec<f32> { frames.images[i].iter().map(|&b| f32::from(b) / 255.0).collect() };
+            // Fitted on at most PCA_FIT_FRAMES training frames, evenly strided: the pixel rows of
+            // a large dataset would not fit in memory at once.
+            let stride = train_rows.len().div_ceil(PCA_FIT_FRAMES).max(1);
+            let fit: Vec<Vec<f32>> = train_rows.iter().step_by(stride).map(|&i| pixels(i)).collect();
             let pca = Pca::fit(&fit, *components, 6)?;
-            Ok(pixels.iter().map(|row| pca.project(row)).collect())
+            Ok((0..frames.images.len()).map(|i| pca.project(&pixels(i))).collect())
         }
         FeatureSource::RandomEncoder { config } => {
             let params = Params::new(scenarios::run_seed(scenarios::SeedDomain::Train, 0), &Device::Cpu);
@@ -229,13 +237,13 @@ fn features_of(source: &FeatureSource, frames: &Frames, train_rows: &[usize]) ->
 pub fn run_plan(plan: &ProbePlan) -> Result<Vec<ProbeResult>> {
     let dataset = Dataset::open(&plan.data)?;
     let episodes = dataset.episodes().len();
-    let all: Vec<usize> = (0..episodes).collect();
-    let frames = Frames::load(&dataset, episodes)?;
-    let phases: Vec<Phase> = all
-        .iter()
-        .map(|&e| Ok(dataset.read_episode(e)?.into_iter().map(|f| f.phase).collect::<Vec<_>>()))
-        .collect::<Result<Vec<_>>>()?
-        .concat();
+    // At most `max_episodes`, spread evenly over the dataset.
+    let chosen: Vec<usize> = match plan.max_episodes {
+        Some(max) if max < episodes => (0..max).map(|k| k * episodes / max).collect(),
+        _ => (0..episodes).collect(),
+    };
+    let frames = Frames::load_episodes(&dataset, &chosen)?;
+    let phases = frames.phases.clone();
     let data = probe_data(&frames, &phases);
     let split = match plan.held_out {
         HeldOut::Spread => EpisodeSplit::spread(&data.episodes, plan.test_episodes),
@@ -326,6 +334,29 @@ pub fn run(args: ProbeArgs) -> Result<()> {
     Ok(())
 }
 
+/// The probe `harness pretrain` runs on its own data: its encoder beside the references, on at
+/// most 100 episodes, a fifth of them held out. Returns None for a dataset too small to split.
+pub fn probe_pretrained(data: &Path, encoder: &Path, name: &str) -> Result<Option<Vec<ProbeResult>>> {
+    let episodes = Dataset::open(data)?.episodes().len().min(100);
+    if episodes < 3 {
+        return Ok(None);
+    }
+    let config = pretrained_encoder(encoder)?.0;
+    let plan = ProbePlan {
+        data: data.to_owned(),
+        sources: vec![
+            FeatureSource::Pixels { components: PIXEL_COMPONENTS },
+            FeatureSource::RandomEncoder { config: Box::new(config) },
+            FeatureSource::Encoder { name: name.to_owned(), path: encoder.to_owned() },
+        ],
+        test_episodes: (episodes / 5).max(1),
+        held_out: HeldOut::Spread,
+        max_episodes: Some(100),
+        out: encoder.to_owned(),
+    };
+    run_plan(&plan).map(Some)
+}
+
 /// The probes of a sweep's representations on its robot dataset, scored on its last
 /// `test_episodes` (the validation episodes), written into `out`.
 pub fn probe_into(
@@ -334,7 +365,13 @@ pub fn probe_into(
     test_episodes: usize,
     out: &Path,
 ) -> Result<Vec<ProbeResult>> {
-    let plan =
-        ProbePlan { data: data.to_owned(), sources, test_episodes, held_out: HeldOut::Last, out: out.to_owned() };
+    let plan = ProbePlan {
+        data: data.to_owned(),
+        sources,
+        test_episodes,
+        held_out: HeldOut::Last,
+        max_episodes: None,
+        out: out.to_owned(),
+    };
     run_plan(&plan)
 }

@@ -48,6 +48,12 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
             policies::pretrain::load_encoder(&out.join("encoder.safetensors"), &candle_core::Device::Cpu)
                 .expect("encoder");
         assert!(config.tactile && params.count().expect("count") > 10_000, "{method}");
+        // Pre-training probes its encoder on its own data, beside the references.
+        let probe: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("probe.json")).expect("probe.json")).expect("json");
+        let names: Vec<&str> =
+            probe["results"].as_array().expect("results").iter().filter_map(|r| r["name"].as_str()).collect();
+        assert_eq!(names, ["pixels (PCA 64)", "random encoder", &method.to_uppercase()], "{method}");
     }
 
     // The probe of both encoders beside the references, on the same frames.
