@@ -279,7 +279,7 @@ pub fn run_plan(plan: &ProbePlan) -> Result<Vec<ProbeResult>> {
 
 /// The probe table as Markdown: one row per feature set.
 pub fn markdown(results: &[ProbeResult]) -> String {
-    let mut text = String::from("| features | dims | mean std | |mean|/std | eff. rank |");
+    let mut text = String::from("| features | dims | mean std | \\|mean\\|/std | eff. rank |");
     for target in TARGETS {
         text.push_str(&format!(" {target} R^2 |"));
     }

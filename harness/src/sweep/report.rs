@@ -315,7 +315,7 @@ fn report_md(
              episodes (R^2; phase as accuracy), with each feature set's spread: mean per-dimension \
              std, |mean|/std (large when every frame sits near one point) and effective rank \
              (participation ratio). Raw-pixel PCA and a randomly initialised encoder are \
-             references.\n\n{table}\n![probe](probe/probe.png)",
+             references.\n\n{table}\n![probe](probe/probe.png)\n",
             config.validation_demos
         );
     }
