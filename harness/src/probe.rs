@@ -335,10 +335,11 @@ pub fn run(args: ProbeArgs) -> Result<()> {
 }
 
 /// The probe `harness pretrain` runs on its own data: its encoder beside the references, on at
-/// most 100 episodes, a fifth of them held out. Returns None for a dataset too small to split.
+/// most 100 episodes, a fifth of them held out. Returns None for a dataset of fewer than 4.
 pub fn probe_pretrained(data: &Path, encoder: &Path, name: &str) -> Result<Option<Vec<ProbeResult>>> {
     let episodes = Dataset::open(data)?.episodes().len().min(100);
-    if episodes < 3 {
+    // Three to fit on (one of them to choose the penalties on) and one to score.
+    if episodes < 4 {
         return Ok(None);
     }
     let config = pretrained_encoder(encoder)?.0;

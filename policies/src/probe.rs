@@ -147,6 +147,12 @@ pub fn probe(name: &str, features: &[Vec<f64>], data: &ProbeData, split: &Episod
     let rows_of =
         |episodes: &[usize]| -> Vec<usize> { (0..n).filter(|&i| episodes.contains(&data.episodes[i])).collect() };
     let (train, test) = (rows_of(&split.train), rows_of(&split.test));
+    if split.train.len() < 3 {
+        return Err(PolicyError::Probe(format!(
+            "a probe needs at least 3 training episodes (one to choose the ridge penalties on); got {}",
+            split.train.len()
+        )));
+    }
     let inner = EpisodeSplit::spread(&split.train, (split.train.len() / 5).max(1))?;
     let (inner_train, inner_test) = (rows_of(&inner.train), rows_of(&inner.test));
     if train.is_empty() || test.is_empty() || inner_train.is_empty() || inner_test.is_empty() {
@@ -511,6 +517,13 @@ mod tests {
         assert_eq!(split, EpisodeSplit { train: vec![0, 1, 3, 4, 5, 6, 8, 9], test: vec![2, 7] });
         let split = EpisodeSplit::last(&[0, 0, 1, 2, 3], 1).expect("a split");
         assert_eq!(split, EpisodeSplit { train: vec![0, 1, 2], test: vec![3] });
+        let (few, data_few) = (
+            vec![vec![1.0, 2.0]; 3],
+            ProbeData { targets: vec![vec![0.0]; 3], classes: vec![0; 3], episodes: vec![0, 1, 2], ..data.clone() },
+        );
+        let err =
+            probe("few", &few, &data_few, &EpisodeSplit { train: vec![0, 1], test: vec![2] }).expect_err("2 to fit on");
+        assert!(err.to_string().contains("at least 3 training episodes"), "{err}");
         let err = EpisodeSplit::spread(&[0, 0, 1], 1).expect_err("too few episodes");
         assert!(err.to_string().contains("2 episodes, 1 held out"), "{err}");
     }
