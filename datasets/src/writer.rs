@@ -34,12 +34,6 @@ pub(crate) fn episodes_file(dir: &Path) -> PathBuf {
     dir.join("meta/episodes/chunk-000/file-000.parquet")
 }
 
-/// The fields where the spec found on disk differs from the one asked for, one line each.
-fn spec_differences(found: &DatasetSpec, asked: &DatasetSpec) -> String {
-    let json = |spec: &DatasetSpec| serde_json::to_value(spec).unwrap_or_default();
-    scenarios::json_differences(&json(found), &json(asked)).join("\n  ")
-}
-
 /// Adds one frame to the running statistics of every feature, in the order `stats.json` is made
 /// (and checked) in.
 pub(crate) fn add_frame_stats(stats: &mut BTreeMap<String, RunningStats>, spec: &DatasetSpec, frame: &Frame) {
@@ -163,7 +157,7 @@ impl DatasetWriter {
                     dir: dir.to_owned(),
                     message: format!(
                         "it holds another dataset; it differs in\n  {}",
-                        spec_differences(found.spec(), &spec)
+                        scenarios::differing_fields(found.spec(), &spec)
                     ),
                 });
             }
@@ -180,7 +174,7 @@ impl DatasetWriter {
                         dir: dir.to_owned(),
                         message: format!(
                             "it holds an unfinished other dataset; it differs in\n  {}",
-                            spec_differences(&progress.spec, &spec)
+                            scenarios::differing_fields(&progress.spec, &spec)
                         ),
                     });
                 }

@@ -84,7 +84,7 @@ pub struct EvalPlan {
     pub threads: usize,
 }
 
-fn policy_file(path: &Path) -> PathBuf {
+pub fn policy_file(path: &Path) -> PathBuf {
     if path.is_dir() { path.join("policy.safetensors") } else { path.to_owned() }
 }
 

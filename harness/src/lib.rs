@@ -12,10 +12,10 @@ mod sweep;
 mod train;
 
 use clap::{Parser, Subcommand};
+use std::ffi::OsString;
 
 /// The most worker threads any command starts: far past the cores of any machine here.
 pub const MAX_THREADS: usize = 4096;
-use std::ffi::OsString;
 
 #[derive(Debug, Parser)]
 #[command(

@@ -169,9 +169,9 @@ pub fn run(args: PretrainArgs) -> Result<()> {
     config.validate()?;
     let _lock = scenarios::FolderLock::acquire(&args.out)?;
     let frames = Frames::load(&dataset, dataset.episodes().len())?;
-    let label = match args.method {
-        MethodArg::Jif => "pretrain jif",
-        MethodArg::Tcl => "pretrain tcl",
+    let (label, name) = match args.method {
+        MethodArg::Jif => ("pretrain jif", "JIF"),
+        MethodArg::Tcl => ("pretrain tcl", "TCL"),
     };
     let bar = crate::progress::bar(config.steps, label, "per_sec");
     pretrain(&config, &frames, &args.out, |row| {
@@ -181,8 +181,7 @@ pub fn run(args: PretrainArgs) -> Result<()> {
     bar.finish();
     println!("wrote {}: encoder.safetensors, checkpoint.safetensors, losses.csv, config.json", args.out.display());
     // What the encoder keeps of its own data, beside raw pixels and a random encoder.
-    let name = label.trim_start_matches("pretrain ").to_uppercase();
-    if let Some(results) = crate::probe::probe_pretrained(&args.data, &args.out, &name)? {
+    if let Some(results) = crate::probe::probe_pretrained(&args.data, &dataset, &args.out, name)? {
         print!("{}", crate::probe::markdown(&results));
         println!("wrote {}: probe.json, probe.md, probe.png", args.out.display());
     }

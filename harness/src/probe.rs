@@ -4,13 +4,15 @@
 //! and a randomly initialised encoder as references.
 
 use crate::frames::Frames;
-use crate::train::pretrained_encoder;
+use crate::train::encoder_file;
 use anyhow::{Context, Result, bail};
 use candle_core::{Device, Tensor};
 use clap::Args;
 use datasets::Dataset;
+use policies::checkpoint;
 use policies::encoder::{EncoderConfig, EncoderInput, ViTacT};
 use policies::params::Params;
+use policies::pretrain::load_encoder;
 use policies::probe::{EpisodeSplit, Pca, ProbeData, ProbeResult, probe};
 use policies::train::{FrameSource, PolicyRunner};
 use scenarios::Phase;
@@ -132,22 +134,20 @@ impl ProbeArgs {
             bail!("the feature set `{name}` is named twice");
         }
         if !self.no_random {
-            // The same architecture as the first pre-trained encoder, at its initial weights.
-            let config = match learned.iter().find_map(|s| match s {
-                FeatureSource::Encoder { path, .. } => Some(path),
-                _ => None,
-            }) {
-                Some(path) => pretrained_encoder(path)?.0,
+            let random = match random_like_first_encoder(&learned)? {
+                Some(random) => random,
+                // No pre-trained encoder to copy: the small one, shaped for the dataset.
                 None => {
                     let spec = Dataset::open(&self.data)?.spec().clone();
-                    EncoderConfig {
+                    let config = EncoderConfig {
                         views: spec.cameras.len(),
                         taxels: spec.tactile_rows * spec.tactile_cols,
                         ..EncoderConfig::small()
-                    }
+                    };
+                    FeatureSource::RandomEncoder { config: Box::new(config) }
                 }
             };
-            sources.push(FeatureSource::RandomEncoder { config: Box::new(config) });
+            sources.push(random);
         }
         sources.extend(learned);
         if sources.is_empty() {
@@ -164,8 +164,21 @@ impl ProbeArgs {
     }
 }
 
+/// The random-encoder reference for `learned`: the architecture of its first pre-trained encoder at
+/// its initial weights, or None when it holds none.
+pub fn random_like_first_encoder(learned: &[FeatureSource]) -> Result<Option<FeatureSource>> {
+    let Some(path) = learned.iter().find_map(|s| match s {
+        FeatureSource::Encoder { path, .. } => Some(path),
+        _ => None,
+    }) else {
+        return Ok(None);
+    };
+    let config: EncoderConfig = checkpoint::load(&encoder_file(path), &Device::Cpu)?.config()?;
+    Ok(Some(FeatureSource::RandomEncoder { config: Box::new(config) }))
+}
+
 /// The probe targets of a dataset's frames and the phase of each.
-fn probe_data(frames: &Frames, phases: &[Phase]) -> ProbeData {
+fn probe_data(frames: &Frames) -> ProbeData {
     let targets = frames
         .environment
         .iter()
@@ -180,7 +193,7 @@ fn probe_data(frames: &Frames, phases: &[Phase]) -> ProbeData {
     ProbeData {
         target_names: TARGETS.iter().map(|t| (*t).to_owned()).collect(),
         targets,
-        classes: phases.iter().map(|&p| Phase::ALL.iter().position(|&q| q == p).unwrap_or(0)).collect(),
+        classes: frames.phases.iter().map(|&p| Phase::ALL.iter().position(|&q| q == p).unwrap_or(0)).collect(),
         class_names: Phase::ALL.iter().map(|p| p.name().to_owned()).collect(),
         episodes,
     }
@@ -217,14 +230,11 @@ fn features_of(source: &FeatureSource, frames: &Frames, train_rows: &[usize]) ->
             encode_all(frames, |input| Ok(encoder.forward(input)?))
         }
         FeatureSource::Encoder { path, .. } => {
-            let (config, weights) = pretrained_encoder(path)?;
-            let params = Params::new(0, &Device::Cpu);
-            let encoder = ViTacT::new(&config, params.var_builder())?;
-            params.load_prefixed("", &weights, true)?;
+            let (_, encoder, _params) = load_encoder(&encoder_file(path), &Device::Cpu)?;
             encode_all(frames, |input| Ok(encoder.forward(input)?))
         }
         FeatureSource::Policy { path, .. } => {
-            let file = if path.is_dir() { path.join("policy.safetensors") } else { path.clone() };
+            let file = crate::eval::policy_file(path);
             let runner = PolicyRunner::load(&file).with_context(|| format!("loading the policy {}", file.display()))?;
             encode_all(frames, |input| {
                 runner.features(input)?.context("a state-only policy has no observation features to probe")
@@ -235,16 +245,19 @@ fn features_of(source: &FeatureSource, frames: &Frames, train_rows: &[usize]) ->
 
 /// Runs the probes of `plan` and writes `probe.json`, `probe.md` and `probe.png` into its `out`.
 pub fn run_plan(plan: &ProbePlan) -> Result<Vec<ProbeResult>> {
-    let dataset = Dataset::open(&plan.data)?;
+    run_on(plan, &Dataset::open(&plan.data)?)
+}
+
+/// [`run_plan`] on `dataset`, already opened from `plan.data`.
+fn run_on(plan: &ProbePlan, dataset: &Dataset) -> Result<Vec<ProbeResult>> {
     let episodes = dataset.episodes().len();
     // At most `max_episodes`, spread evenly over the dataset.
     let chosen: Vec<usize> = match plan.max_episodes {
         Some(max) if max < episodes => (0..max).map(|k| k * episodes / max).collect(),
         _ => (0..episodes).collect(),
     };
-    let frames = Frames::load_episodes(&dataset, &chosen)?;
-    let phases = frames.phases.clone();
-    let data = probe_data(&frames, &phases);
+    let frames = Frames::load_episodes(dataset, &chosen)?;
+    let data = probe_data(&frames);
     let split = match plan.held_out {
         HeldOut::Spread => EpisodeSplit::spread(&data.episodes, plan.test_episodes),
         HeldOut::Last => EpisodeSplit::last(&data.episodes, plan.test_episodes),
@@ -336,26 +349,30 @@ pub fn run(args: ProbeArgs) -> Result<()> {
 
 /// The probe `harness pretrain` runs on its own data: its encoder beside the references, on at
 /// most 100 episodes, a fifth of them held out. Returns None for a dataset of fewer than 4.
-pub fn probe_pretrained(data: &Path, encoder: &Path, name: &str) -> Result<Option<Vec<ProbeResult>>> {
-    let episodes = Dataset::open(data)?.episodes().len().min(100);
+pub fn probe_pretrained(
+    data: &Path,
+    dataset: &Dataset,
+    encoder: &Path,
+    name: &str,
+) -> Result<Option<Vec<ProbeResult>>> {
+    let episodes = dataset.episodes().len().min(100);
     // Three to fit on (one of them to choose the penalties on) and one to score.
     if episodes < 4 {
         return Ok(None);
     }
-    let config = pretrained_encoder(encoder)?.0;
+    let learned = vec![FeatureSource::Encoder { name: name.to_owned(), path: encoder.to_owned() }];
+    let mut sources = vec![FeatureSource::Pixels { components: PIXEL_COMPONENTS }];
+    sources.extend(random_like_first_encoder(&learned)?);
+    sources.extend(learned);
     let plan = ProbePlan {
         data: data.to_owned(),
-        sources: vec![
-            FeatureSource::Pixels { components: PIXEL_COMPONENTS },
-            FeatureSource::RandomEncoder { config: Box::new(config) },
-            FeatureSource::Encoder { name: name.to_owned(), path: encoder.to_owned() },
-        ],
+        sources,
         test_episodes: (episodes / 5).max(1),
         held_out: HeldOut::Spread,
         max_episodes: Some(100),
         out: encoder.to_owned(),
     };
-    run_plan(&plan).map(Some)
+    run_on(&plan, dataset).map(Some)
 }
 
 /// The probes of a sweep's representations on its robot dataset, scored on its last

@@ -140,11 +140,15 @@ pub fn task_label(task: Task) -> usize {
     }
 }
 
+/// The encoder file of `harness pretrain`'s folder `dir` (or `dir` itself when it is a file).
+pub fn encoder_file(dir: &Path) -> PathBuf {
+    if dir.is_dir() { dir.join("encoder.safetensors") } else { dir.to_owned() }
+}
+
 /// The weights and config of an encoder saved by `harness pretrain` in `dir`, names relative to
 /// the encoder.
 pub fn pretrained_encoder(dir: &Path) -> Result<(EncoderConfig, BTreeMap<String, candle_core::Tensor>)> {
-    let path = if dir.is_dir() { dir.join("encoder.safetensors") } else { dir.to_owned() };
-    let ckpt = checkpoint::load(&path, &candle_core::Device::Cpu)?;
+    let ckpt = checkpoint::load(&encoder_file(dir), &candle_core::Device::Cpu)?;
     let config: EncoderConfig = ckpt.config()?;
     let weights = ckpt
         .group("encoder")?

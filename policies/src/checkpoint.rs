@@ -125,9 +125,7 @@ impl Checkpoint {
     pub fn check_config<C: DeserializeOwned + Serialize + PartialEq>(&self, expected: &C) -> Result<()> {
         let stored: C = self.config()?;
         if &stored != expected {
-            let expected_json = serde_json::to_value(expected).unwrap_or_default();
-            let stored_json: serde_json::Value = serde_json::from_str(&self.config_json).unwrap_or_default();
-            let fields = scenarios::json_differences(&stored_json, &expected_json).join("\n  ");
+            let fields = scenarios::differing_fields(&stored, expected);
             return Err(problem(&self.path, format!("was written with another config; it differs in\n  {fields}")));
         }
         Ok(())

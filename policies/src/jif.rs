@@ -193,22 +193,32 @@ impl JifModel {
         let eps = rng.normal_tensor((b, z), 0.0, 1.0, mu.device())?;
         let z_t = (&mu + (logvar.affine(0.5, 0.0)?.exp()? * eps)?)?;
         let predicted = self.forward_dynamics.forward(&Tensor::cat(&[&x_t, &z_t], 1)?)?;
-        let (cosine, covariance, variance) = dynamics_terms(config, &predicted, &target, &x)?;
+        let DynamicsTerms { weighted, cosine, covariance, variance } = dynamics_terms(config, &predicted, &target, &x)?;
         let kl = kl_standard_normal(&mu, &logvar)?;
-        let total = (((&cosine + (&covariance * config.lambda)?)? + (&variance * config.objective.variance_weight)?)?
-            + (&kl * config.beta)?)?;
+        let total = (weighted + (&kl * config.beta)?)?;
         Ok(JifLoss { total, cosine, covariance, variance, kl, latents: x_t })
     }
 }
 
+/// The terms of the dynamics loss, and their sum as a JIF step weighs them.
+#[derive(Debug, Clone)]
+pub struct DynamicsTerms {
+    /// cosine + lambda * covariance + variance_weight * variance: the loss less the KL term.
+    pub weighted: Tensor,
+    pub cosine: Tensor,
+    pub covariance: Tensor,
+    pub variance: Tensor,
+}
+
 /// The cosine, covariance and variance terms of [`Objective`] for the forward model's `predicted`
 /// latents, the teacher's `target` (detached here) and the student's `latents` of both frames.
+/// With [`Objective::literal`], `weighted` is the DynaMo loss as the paper writes it.
 pub fn dynamics_terms(
     config: &JifConfig,
     predicted: &Tensor,
     target: &Tensor,
     latents: &Tensor,
-) -> Result<(Tensor, Tensor, Tensor)> {
+) -> Result<DynamicsTerms> {
     let objective = &config.objective;
     let target = target.detach();
     let cosine = if objective.centred_cosine {
@@ -225,7 +235,8 @@ pub fn dynamics_terms(
     } else {
         Tensor::zeros((), latents.dtype(), latents.device())?
     };
-    Ok((cosine, covariance, variance))
+    let weighted = ((&cosine + (&covariance * config.lambda)?)? + (&variance * config.objective.variance_weight)?)?;
+    Ok(DynamicsTerms { weighted, cosine, covariance, variance })
 }
 
 /// A JIF learner: the student (trained) and the teacher (an EMA of the student).
@@ -269,12 +280,24 @@ mod tests {
         t.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("values")
     }
 
-    /// The total of the dynamics terms as a JIF step weighs them.
+    /// The dynamics terms' weighted sum.
     fn objective_total(config: &JifConfig, predicted: &Tensor, target: &Tensor, latents: &Tensor) -> f32 {
-        let (cos, cov, var) = dynamics_terms(config, predicted, target, latents).expect("terms");
-        (cos + (cov * config.lambda).expect("cov") + (var * config.objective.variance_weight).expect("var"))
-            .and_then(|t| t.to_scalar::<f32>())
-            .expect("total")
+        let terms = dynamics_terms(config, predicted, target, latents).expect("terms");
+        terms.weighted.to_scalar::<f32>().expect("total")
+    }
+
+    #[test]
+    fn the_literal_objective_is_the_dynamo_loss_by_hand() -> Result<()> {
+        // Orthogonal then parallel rows: cosine term 0.5. The centred prediction [[0,-0.5],[0,0.5]]
+        // has no off-diagonal covariance, so the loss is the cosine term.
+        let pred = Tensor::new(&[[1.0f32, 0.0], [1.0, 1.0]], &Device::Cpu)?;
+        let target = Tensor::new(&[[0.0f32, 1.0], [2.0, 2.0]], &Device::Cpu)?;
+        let config = JifConfig { objective: Objective::literal(), ..JifConfig::default() };
+        let terms = dynamics_terms(&config, &pred, &target, &target)?;
+        let value = |t: &Tensor| t.to_scalar::<f32>();
+        assert!((value(&terms.weighted)? - 0.5).abs() < 1e-6 && (value(&terms.cosine)? - 0.5).abs() < 1e-6);
+        assert!(value(&terms.covariance)?.abs() < 1e-6 && value(&terms.variance)? == 0.0);
+        Ok(())
     }
 
     #[test]

@@ -35,15 +35,6 @@ pub fn covariance_regulariser(xs: &Tensor) -> Result<Tensor> {
     off_diagonal / d as f64
 }
 
-/// The DynaMo loss: (1 - cosine(pred, sg[target])) + lambda * covariance regulariser of `pred`.
-/// `target` is detached here, so no gradient reaches the teacher.
-pub fn dynamo_loss(pred: &Tensor, target: &Tensor, lambda: f64) -> Result<(Tensor, Tensor, Tensor)> {
-    let cos = cosine_term(pred, &target.detach())?;
-    let cov = covariance_regulariser(pred)?;
-    let total = (&cos + (&cov * lambda)?)?;
-    Ok((total, cos, cov))
-}
-
 /// KL(N(mu, exp(logvar)) || N(0, I)), summed over dimensions and averaged over the batch.
 pub fn kl_standard_normal(mu: &Tensor, logvar: &Tensor) -> Result<Tensor> {
     let terms = ((logvar.exp()? + mu.sqr()?)? - 1.0)?.sub(logvar)?;
@@ -88,14 +79,11 @@ mod tests {
     }
 
     #[test]
-    fn cosine_and_dynamo_terms_match_hand_values() {
+    fn the_cosine_term_matches_hand_values() {
         // Orthogonal: 1 - 0 = 1; parallel: 1 - 1 = 0; the mean is 0.5.
         let pred = t(&[1.0, 0.0, 1.0, 1.0], &[2, 2]);
         let target = t(&[0.0, 1.0, 2.0, 2.0], &[2, 2]);
         assert!((scalar(cosine_term(&pred, &target).expect("cos")) - 0.5).abs() < 1e-6);
-        // Centred pred [[0,-0.5],[0,0.5]]: covariance off-diagonal 0, so the total is the cosine term.
-        let (total, cos, cov) = dynamo_loss(&pred, &target, 0.04).expect("dynamo");
-        assert!((scalar(total) - 0.5).abs() < 1e-6 && (scalar(cos) - 0.5).abs() < 1e-6 && scalar(cov).abs() < 1e-6);
     }
 
     #[test]

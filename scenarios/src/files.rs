@@ -48,6 +48,13 @@ pub fn json_differences(stored: &serde_json::Value, expected: &serde_json::Value
     out
 }
 
+/// The fields where `stored` differs from `expected`, one indented line each, for an error that
+/// follows it with "it differs in".
+pub fn differing_fields<T: serde::Serialize>(stored: &T, expected: &T) -> String {
+    let json = |value: &T| serde_json::to_value(value).unwrap_or_default();
+    json_differences(&json(stored), &json(expected)).join("\n  ")
+}
+
 /// The lock file of an output folder.
 pub const LOCK_FILE: &str = ".lock";
 

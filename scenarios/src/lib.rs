@@ -49,7 +49,7 @@ mod seeds;
 mod spec;
 mod success;
 
-pub use files::{FolderLock, LOCK_FILE, LockError, fingerprint, json_differences, write_atomically};
+pub use files::{FolderLock, LOCK_FILE, LockError, differing_fields, fingerprint, json_differences, write_atomically};
 pub use names::{DemoStyle, Embodiment, NameError, Object, Phase, Task};
 pub use seeds::{SeedDomain, episode_seed, run_seed, seed_domain};
 pub use spec::{Action, ActionError, ActionSpec, ActionTargets, CONTROL_HZ, CameraName, TactileLayout};

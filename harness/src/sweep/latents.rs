@@ -3,12 +3,11 @@
 //! distances linear).
 
 use crate::frames::encoder_input;
-use crate::train::pretrained_encoder;
+use crate::train::encoder_file;
 use anyhow::{Result, bail};
 use candle_core::Device;
 use datasets::Dataset;
-use policies::encoder::ViTacT;
-use policies::params::Params;
+use policies::pretrain::load_encoder;
 use policies::train::TactileNorm;
 use scenarios::Object;
 use std::collections::BTreeMap;
@@ -59,10 +58,7 @@ pub fn pca2(rows: &[Vec<f32>]) -> Vec<(f64, f64)> {
 /// Writes `latents.png` and `latents.csv` into `out` from the encoder in `encoder_dir` and the
 /// first two demos of each object in the human dataset `data`.
 pub fn figure(encoder_dir: &Path, data: &Path, objects: &[Object], out: &Path) -> Result<()> {
-    let (config, weights) = pretrained_encoder(encoder_dir)?;
-    let params = Params::new(0, &Device::Cpu);
-    let encoder = ViTacT::new(&config, params.var_builder())?;
-    params.load_prefixed("", &weights, true)?;
+    let (_, encoder, _params) = load_encoder(&encoder_file(encoder_dir), &Device::Cpu)?;
     let dataset = Dataset::open(data)?;
     let spec = dataset.spec().clone();
     let stats = dataset.stats().get("observation.tactile");

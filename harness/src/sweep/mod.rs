@@ -239,35 +239,23 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
         Ok(scenarios::write_atomically(&out.join("timings.json"), &serde_json::to_vec_pretty(timings)?)?)
     };
 
-    // The artifacts the pending cells need (and the latent figure's encoder), in stage order.
-    let mut needed: Vec<&Artifact> = Vec::new();
-    for cell in &pending {
-        for artifact in plan.lineage(&plan.policy_of(cell))? {
-            if !needed.contains(&artifact) {
-                needed.push(artifact);
-            }
-        }
-    }
-    // The latent figure is made once, by the first shard.
-    let latent_encoder =
-        plan.latent_encoder().filter(|_| !out.join("latents.png").exists() && shard.is_none_or(|s| s.index == 0));
-    if let Some(encoder) = &latent_encoder {
-        for artifact in plan.lineage(encoder)? {
-            if !needed.contains(&artifact) {
-                needed.push(artifact);
-            }
-        }
-    }
-    // The probe too, by the first shard.
+    // The latent figure and the probe are made once, by the first shard.
+    let first_shard = shard.is_none_or(|s| s.index == 0);
+    let latent_encoder = plan.latent_encoder().filter(|_| !out.join("latents.png").exists() && first_shard);
     let probes = plan.probes();
     let probe_dir = out.join("probe");
-    let probe_now = !probe_dir.join("probe.json").exists() && shard.is_none_or(|s| s.index == 0);
+    let probe_now = !probe_dir.join("probe.json").exists() && first_shard;
+    // The artifacts the pending cells, the latent figure and the probe need, in stage order.
+    let mut wanted: Vec<String> = pending.iter().map(|c| plan.policy_of(c)).collect();
+    wanted.extend(latent_encoder.clone());
     if probe_now {
-        for (_, id) in probes.encoders.iter().chain(&probes.policies) {
-            for artifact in plan.lineage(id)? {
-                if !needed.contains(&artifact) {
-                    needed.push(artifact);
-                }
+        wanted.extend(probes.encoders.iter().chain(&probes.policies).map(|(_, id)| id.clone()));
+    }
+    let mut needed: Vec<&Artifact> = Vec::new();
+    for id in &wanted {
+        for artifact in plan.lineage(id)? {
+            if !needed.contains(&artifact) {
+                needed.push(artifact);
             }
         }
     }
@@ -296,29 +284,20 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
     }
 
     if probe_now {
+        use crate::probe::FeatureSource;
         let started = Instant::now();
-        let mut sources = vec![crate::probe::FeatureSource::Pixels { components: crate::probe::PIXEL_COMPONENTS }];
-        let named = |list: &[(String, String)], policy: bool| -> Result<Vec<crate::probe::FeatureSource>> {
-            list.iter()
-                .map(|(name, id)| {
-                    let (name, path) = (name.clone(), plan.artifact(id)?.dir(cache));
-                    Ok(if policy {
-                        crate::probe::FeatureSource::Policy { name, path }
-                    } else {
-                        crate::probe::FeatureSource::Encoder { name, path }
-                    })
-                })
-                .collect()
-        };
-        let encoders = named(&probes.encoders, false)?;
-        if let Some(crate::probe::FeatureSource::Encoder { path, .. }) = encoders.first() {
-            let config = crate::train::pretrained_encoder(path)?.0;
-            sources.push(crate::probe::FeatureSource::RandomEncoder { config: Box::new(config) });
+        let dir = |id: &String| plan.artifact(id).map(|a| a.dir(cache));
+        let mut learned = Vec::new();
+        for (name, id) in &probes.encoders {
+            learned.push(FeatureSource::Encoder { name: name.clone(), path: dir(id)? });
         }
-        sources.extend(encoders);
-        sources.extend(named(&probes.policies, true)?);
-        let data = plan.artifact(&probes.data)?.dir(cache);
-        crate::probe::probe_into(&data, sources, config.validation_demos.max(1), &probe_dir)?;
+        for (name, id) in &probes.policies {
+            learned.push(FeatureSource::Policy { name: name.clone(), path: dir(id)? });
+        }
+        let mut sources = vec![FeatureSource::Pixels { components: crate::probe::PIXEL_COMPONENTS }];
+        sources.extend(crate::probe::random_like_first_encoder(&learned)?);
+        sources.extend(learned);
+        crate::probe::probe_into(&dir(&probes.data)?, sources, config.validation_demos.max(1), &probe_dir)?;
         *timings.entry("probe".to_owned()).or_default() += started.elapsed().as_secs_f64();
         save_timings(&timings)?;
     }

@@ -114,11 +114,11 @@ pub type ScatterPanel = (String, Vec<(String, Vec<(f64, f64)>)>);
 
 /// A scatter plot of labelled 2D points, one colour per label, as a PNG.
 pub fn write_scatter(path: &Path, panels: &[ScatterPanel]) -> Result<()> {
-    write_scatter_grid(path, &[panels.to_vec()])
+    write_scatter_grid(path, &[panels])
 }
 
-/// Scatter panels in rows (each row as long as the first), as one PNG.
-pub fn write_scatter_grid(path: &Path, rows: &[Vec<ScatterPanel>]) -> Result<()> {
+/// Rows of scatter panels, as one PNG.
+pub fn write_scatter_grid<R: AsRef<[ScatterPanel]>>(path: &Path, rows: &[R]) -> Result<()> {
     let palette: [RGBColor; 8] = [
         RGBColor(31, 119, 180),
         RGBColor(255, 127, 14),
@@ -180,24 +180,24 @@ where
 }
 
 /// Panels side by side, each `size` pixels and drawn by `draw`, as a PNG.
-fn write_png_panels<P: Clone>(
+fn write_png_panels<P>(
     path: &Path,
     size: (u32, u32),
     panels: &[P],
     draw: impl Fn(&DrawingArea<BitMapBackend, Shift>, &P) -> Result<()>,
 ) -> Result<()> {
-    write_png_grid(path, size, &[panels.to_vec()], draw)
+    write_png_grid(path, size, &[panels], draw)
 }
 
 /// Rows of panels, each `size` pixels and drawn by `draw`, as a PNG.
-fn write_png_grid<P>(
+fn write_png_grid<P, R: AsRef<[P]>>(
     path: &Path,
     (w, h): (u32, u32),
-    rows: &[Vec<P>],
+    rows: &[R],
     draw: impl Fn(&DrawingArea<BitMapBackend, Shift>, &P) -> Result<()>,
 ) -> Result<()> {
     register_font();
-    let columns = rows.iter().map(Vec::len).max().unwrap_or(1).max(1);
+    let columns = rows.iter().map(|row| row.as_ref().len()).max().unwrap_or(1).max(1);
     let (w, h) = (w * columns as u32, h * rows.len().max(1) as u32);
     let mut pixels = vec![0u8; (w * h * 3) as usize];
     {
@@ -206,7 +206,7 @@ fn write_png_grid<P>(
         root.fill(&WHITE).map_err(err)?;
         let areas = root.split_evenly((rows.len().max(1), columns));
         for (r, row) in rows.iter().enumerate() {
-            for (c, panel) in row.iter().enumerate() {
+            for (c, panel) in row.as_ref().iter().enumerate() {
                 draw(&areas[r * columns + c], panel)?;
             }
         }
