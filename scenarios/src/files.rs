@@ -102,8 +102,28 @@ impl FolderLock {
         }
         file.set_len(0).map_err(io)?;
         file.write_all(std::process::id().to_string().as_bytes()).map_err(io)?;
+        // A writer killed mid-write (SIGKILL runs no destructor) leaves its temporary behind;
+        // with the lock held, nobody else is writing here.
+        remove_stale_temporaries(dir).map_err(io)?;
         Ok(Self { file })
     }
+}
+
+/// Removes the temporaries of [`write_atomically`] (`.<name>.<random>.partial`) below `dir`,
+/// leaving alone any subfolder with a lock of its own, which another writer may hold.
+fn remove_stale_temporaries(dir: &Path) -> std::io::Result<()> {
+    for entry in std::fs::read_dir(dir)? {
+        let path = entry?.path();
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if path.is_dir() {
+            if !path.join(LOCK_FILE).exists() {
+                remove_stale_temporaries(&path)?;
+            }
+        } else if name.starts_with('.') && name.ends_with(".partial") {
+            std::fs::remove_file(&path)?;
+        }
+    }
+    Ok(())
 }
 
 impl Drop for FolderLock {
@@ -165,6 +185,24 @@ mod tests {
         drop(first);
         assert_eq!(std::fs::read(out.join(LOCK_FILE)).expect("lock file"), b"", "emptied on release");
         FolderLock::acquire(&out).expect("free again");
+    }
+
+    #[test]
+    fn taking_the_lock_removes_the_temporaries_a_killed_writer_left() {
+        let dir = tempfile::tempdir().expect("dir");
+        let out = dir.path().join("out");
+        let stale = out.join("meta/.stats.json.a1B2c3.partial");
+        let kept = out.join("meta/stats.json");
+        let nested = out.join("inner/.x.q9.partial");
+        // The inner folder has a writer of its own, in the middle of a write.
+        let _inner = FolderLock::acquire(&out.join("inner")).expect("inner lock");
+        for path in [&stale, &kept, &nested] {
+            std::fs::create_dir_all(path.parent().expect("parent")).expect("dir");
+            std::fs::write(path, b"x").expect("write");
+        }
+        let _lock = FolderLock::acquire(&out).expect("lock");
+        assert!(!stale.exists(), "the stale temporary is gone");
+        assert!(kept.exists() && nested.exists(), "other files and a locked subfolder's are left");
     }
 
     #[test]
