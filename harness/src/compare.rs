@@ -1,5 +1,6 @@
 //! `harness compare BASE NEW`: a cell-by-cell regression check of two sweeps' summaries.
 
+use crate::sweep::report::SummaryRow;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use reports::{Tally, drop_p_value};
@@ -20,33 +21,23 @@ pub struct CompareArgs {
 /// Cells of a summary.csv by their key columns (method, tactile, task, object, demos).
 fn read_summary(path: &Path) -> Result<BTreeMap<String, Tally>> {
     let file = if path.is_dir() { path.join("summary.csv") } else { path.to_owned() };
-    let text = std::fs::read_to_string(&file).with_context(|| format!("reading {}", file.display()))?;
-    let mut lines = text.lines();
-    if lines.next() != Some(crate::sweep::report::SUMMARY_HEADER) {
-        bail!("{} is not a sweep summary (unexpected header)", file.display());
-    }
+    let rows: Vec<(u64, SummaryRow)> =
+        scenarios::read_csv(&file).with_context(|| format!("{} is not a sweep summary", file.display()))?;
     let mut cells = BTreeMap::new();
     let mut first_line = BTreeMap::new();
-    for (n, line) in lines.enumerate() {
-        let at = format!("{} line {}", file.display(), n + 2);
-        let fields: Vec<&str> = line.split(',').collect();
-        let parsed = (fields.len() == 10)
-            .then(|| Some((fields[5].parse::<u32>().ok()?, fields[6].parse::<u32>().ok()?)))
-            .flatten();
-        let Some((successes, trials)) = parsed else {
-            bail!("{at}: malformed row `{line}`");
-        };
-        let key = fields[..5].join(",");
-        if trials == 0 {
+    for (line, row) in rows {
+        let at = format!("{} line {line}", file.display());
+        let key = row.key();
+        if row.trials == 0 {
             bail!("{at}: cell {key} has no trials");
         }
-        if successes > trials {
-            bail!("{at}: cell {key} has {successes} successes in {trials} trials");
+        if row.successes > row.trials {
+            bail!("{at}: cell {key} has {} successes in {} trials", row.successes, row.trials);
         }
-        if let Some(first) = first_line.insert(key.clone(), n + 2) {
+        if let Some(first) = first_line.insert(key.clone(), line) {
             bail!("{at}: cell {key} appears again (first on line {first})");
         }
-        cells.insert(key, Tally::new(successes, trials));
+        cells.insert(key, row.tally());
     }
     if cells.is_empty() {
         bail!("{} holds no cells: nothing to compare", file.display());
@@ -99,7 +90,8 @@ mod tests {
     fn summary(rows: &[&str]) -> (tempfile::TempDir, PathBuf) {
         let dir = tempfile::tempdir().expect("dir");
         let path = dir.path().join("summary.csv");
-        let mut text = format!("{}\n", crate::sweep::report::SUMMARY_HEADER);
+        let header = scenarios::header::<SummaryRow>().expect("a row type").join(",");
+        let mut text = format!("{header}\n");
         for row in rows {
             text.push_str(row);
             text.push('\n');
@@ -122,7 +114,15 @@ mod tests {
             err(&[&row(15, 15), &row(0, 15)])
                 .contains("line 3: cell dp,0,grasp,eggplant,50 appears again (first on line 2)")
         );
-        assert!(err(&["dp,0,grasp"]).contains("malformed row"));
+        let malformed = format!("{:#}", {
+            let (_dir, path) = summary(&["dp,0,grasp"]);
+            read_summary(&path).expect_err("refused")
+        });
+        assert!(malformed.contains("is not a sweep summary") && malformed.contains("line 2: 3 fields"), "{malformed}");
+        let (_dir, path) = summary(&[]);
+        std::fs::write(&path, "step,loss\n1,0.5\n").expect("write");
+        let other = format!("{:#}", read_summary(&path).expect_err("another file"));
+        assert!(other.contains("is not a sweep summary") && other.contains("the header is `step,loss`"), "{other}");
         // Counts at the limit of the format still compare, without overflow.
         let (_dir, path) = summary(&[&row(u32::MAX, u32::MAX)]);
         let cells = read_summary(&path).expect("largest counts");

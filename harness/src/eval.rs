@@ -46,24 +46,16 @@ pub struct EvalArgs {
 /// The most trials one evaluation runs.
 pub const MAX_TRIALS: u64 = 1_000_000;
 
-/// One closed-loop trial.
+/// One closed-loop trial: a row of `trials.csv` (success as 1 or 0, the failure's name or empty).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Trial {
     pub trial: u64,
     pub seed: u64,
+    #[serde(with = "scenarios::zero_one")]
     pub success: bool,
     /// Control steps taken.
     pub steps: usize,
     pub failure: Option<FailureReason>,
-}
-
-impl Trial {
-    pub const CSV_HEADER: &'static str = "trial,seed,success,steps,failure";
-
-    pub fn csv_row(&self) -> String {
-        let failure = self.failure.map_or("", FailureReason::name);
-        format!("{},{},{},{},{failure}", self.trial, self.seed, u8::from(self.success), self.steps)
-    }
 }
 
 /// What to evaluate: a policy on one task and object.
@@ -197,16 +189,6 @@ pub fn write_gif(path: &Path, frames: &[RgbImage]) -> Result<()> {
     scenarios::write_atomically(path, &bytes).with_context(|| format!("writing {}", path.display()))
 }
 
-/// The trials' rows as CSV text with a header.
-pub fn trials_csv(rows: &[Trial]) -> String {
-    let mut csv = format!("{}\n", Trial::CSV_HEADER);
-    for row in rows {
-        csv.push_str(&row.csv_row());
-        csv.push('\n');
-    }
-    csv
-}
-
 pub fn run(args: EvalArgs) -> Result<()> {
     let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     if threads == 0 || threads > crate::MAX_THREADS {
@@ -229,8 +211,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let rows = evaluate(&plan, &bar)?;
     bar.finish_and_clear();
     let path = args.out.join("trials.csv");
-    scenarios::write_atomically(&path, trials_csv(&rows).as_bytes())
-        .with_context(|| format!("writing {}", path.display()))?;
+    scenarios::write_csv(&path, &rows)?;
     let successes = rows.iter().filter(|r| r.success).count();
     let tally = reports::Tally::new(successes as u32, rows.len() as u32);
     let (lo, hi) = tally.wilson95();

@@ -347,7 +347,7 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
     let mut validated = String::new();
     let summary = train_policy(&config, &data, weights.as_ref(), out, |row| {
         bar.set_position(row.step);
-        if let Some(v) = row.validation {
+        if let Some(v) = row.validation() {
             validated = format!(", val {:.1} mm, gripper {:.3}", v.position_mm, v.gripper);
         }
         bar.set_message(format!("loss {:.4}{validated}", row.loss));
@@ -360,29 +360,17 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
 /// `losses.png`: the training loss (smoothed) and the validation loss, and the validation action
 /// errors, over the steps of `out/losses.csv`.
 pub fn write_training_plot(out: &Path) -> Result<()> {
-    let path = out.join("losses.csv");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let header: Vec<&str> = text.lines().next().unwrap_or_default().split(',').collect();
-    if header != TrainRow::CSV_HEADER.split(',').collect::<Vec<_>>() {
-        bail!("{} does not have the columns {}", path.display(), TrainRow::CSV_HEADER);
-    }
-    let mut columns: Vec<Vec<(f64, f64)>> = vec![Vec::new(); header.len()];
-    for line in text.lines().skip(1) {
-        let fields: Vec<&str> = line.split(',').collect();
-        let Some(step) = fields.first().and_then(|s| s.parse::<f64>().ok()) else { continue };
-        for (column, field) in columns.iter_mut().zip(&fields).skip(1) {
-            if let Ok(value) = field.parse::<f64>() {
-                column.push((step, value));
-            }
-        }
-    }
+    let rows: Vec<TrainRow> = scenarios::read_csv(&out.join("losses.csv"))?.into_iter().map(|(_, row)| row).collect();
+    let series = |value: fn(&TrainRow) -> Option<f64>| -> Vec<(f64, f64)> {
+        rows.iter().filter_map(|r| value(r).map(|v| (r.step as f64, v))).collect()
+    };
     // The per-step loss is noisy (one diffusion timestep per sample): a running mean of 50 steps.
-    let smoothed: Vec<(f64, f64)> = columns[1]
+    let smoothed: Vec<(f64, f64)> = rows
         .iter()
         .enumerate()
-        .map(|(i, &(step, _))| {
-            let window = &columns[1][i.saturating_sub(49)..=i];
-            (step, window.iter().map(|p| p.1).sum::<f64>() / window.len() as f64)
+        .map(|(i, r)| {
+            let window = &rows[i.saturating_sub(49)..=i];
+            (r.step as f64, window.iter().map(|w| w.loss).sum::<f64>() / window.len() as f64)
         })
         .collect();
     use crate::sweep::plots::{LinePanel, write_lines};
@@ -390,15 +378,18 @@ pub fn write_training_plot(out: &Path) -> Result<()> {
         LinePanel {
             title: "diffusion loss".into(),
             y_label: "MSE of the noise".into(),
-            lines: vec![("training (mean of 50 steps)".into(), smoothed), ("validation".into(), columns[4].clone())],
+            lines: vec![
+                ("training (mean of 50 steps)".into(), smoothed),
+                ("validation".into(), series(|r| r.val_loss)),
+            ],
         },
         LinePanel {
             title: "validation, open loop".into(),
             y_label: "error of the executed actions".into(),
             lines: vec![
-                ("position (cm)".into(), columns[6].iter().map(|&(s, v)| (s, v / 10.0)).collect()),
-                ("yaw (rad)".into(), columns[7].clone()),
-                ("gripper".into(), columns[8].clone()),
+                ("position (cm)".into(), series(|r| r.val_position_mm.map(|mm| mm / 10.0))),
+                ("yaw (rad)".into(), series(|r| r.val_yaw_rad)),
+                ("gripper".into(), series(|r| r.val_gripper)),
             ],
         },
     ];

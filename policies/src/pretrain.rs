@@ -69,12 +69,18 @@ pub trait PretrainData {
 }
 
 /// One row of `losses.csv`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LossRow {
     pub step: u64,
     pub loss: f64,
     pub lr: f64,
     pub grad_norm: f64,
+}
+
+impl training::LoggedStep for LossRow {
+    fn step(&self) -> u64 {
+        self.step
+    }
 }
 
 enum Learner {
@@ -126,10 +132,10 @@ pub fn pretrain(
         rng = Rng::from_state(ckpt.state.rng);
         resumed_at = Some(ckpt.state.step);
     }
-    let mut log = LossLog::open(out, "step,loss,lr,grad_norm", resumed_at);
+    let mut log = LossLog::open(out, resumed_at);
     let config_json = serde_json::to_vec_pretty(config).map_err(|e| PolicyError::Config(e.to_string()))?;
     checkpoint::write_atomically(&out.join("config.json"), &config_json)?;
-    let save = |optimizer: &AdamW, rng: &Rng, log: &LossLog| -> Result<()> {
+    let save = |optimizer: &AdamW, rng: &Rng, log: &LossLog<LossRow>| -> Result<()> {
         let state = TrainingState { step: optimizer.step_count(), rng: rng.state() };
         let model = learner.params().tensors()?;
         let optim = optimizer.state_tensors()?;
@@ -161,7 +167,7 @@ pub fn pretrain(
             jif.update_teacher(optimizer.step_count(), config.steps)?;
         }
         let row = LossRow { step: optimizer.step_count(), loss: value, lr, grad_norm: stats.grad_norm };
-        log.push(format!("{},{},{},{}", row.step, row.loss, row.lr, row.grad_norm));
+        log.push(row);
         on_step(&row);
         if row.step.is_multiple_of(config.checkpoint_every) || row.step == config.steps {
             save(&optimizer, &rng, &log)?;

@@ -361,28 +361,62 @@ fn compute_latents(encoder: &ViTacT, frames: &dyn FrameSource, count: usize, chu
     Ok(Tensor::cat(&parts, 0)?)
 }
 
-/// One row of a policy's `losses.csv`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// One row of a policy's `losses.csv`; the validation columns are empty between validations.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TrainRow {
     pub step: u64,
     pub loss: f64,
     pub lr: f64,
     pub grad_norm: f64,
-    /// Set on the steps the policy was validated at.
-    pub validation: Option<ValidationScores>,
+    pub val_loss: Option<f64>,
+    pub val_action_mse: Option<f64>,
+    pub val_position_mm: Option<f64>,
+    pub val_yaw_rad: Option<f64>,
+    pub val_gripper: Option<f64>,
 }
 
 impl TrainRow {
-    pub const CSV_HEADER: &'static str =
-        "step,loss,lr,grad_norm,val_loss,val_action_mse,val_position_mm,val_yaw_rad,val_gripper";
+    /// A step's row without validation scores.
+    pub fn new(step: u64, loss: f64, lr: f64, grad_norm: f64) -> Self {
+        Self {
+            step,
+            loss,
+            lr,
+            grad_norm,
+            val_loss: None,
+            val_action_mse: None,
+            val_position_mm: None,
+            val_yaw_rad: None,
+            val_gripper: None,
+        }
+    }
 
-    /// The row as `losses.csv` writes it; the validation columns are empty between validations.
-    pub fn csv(&self) -> String {
-        let validation = self.validation.map_or_else(
-            || ",,,,".to_owned(),
-            |v| format!("{},{},{},{},{}", v.loss, v.action_mse, v.position_mm, v.yaw_rad, v.gripper),
-        );
-        format!("{},{},{},{},{validation}", self.step, self.loss, self.lr, self.grad_norm)
+    pub fn with_validation(self, v: ValidationScores) -> Self {
+        Self {
+            val_loss: Some(v.loss),
+            val_action_mse: Some(v.action_mse),
+            val_position_mm: Some(v.position_mm),
+            val_yaw_rad: Some(v.yaw_rad),
+            val_gripper: Some(v.gripper),
+            ..self
+        }
+    }
+
+    /// The scores, on the steps the policy was validated at.
+    pub fn validation(&self) -> Option<ValidationScores> {
+        Some(ValidationScores {
+            loss: self.val_loss?,
+            action_mse: self.val_action_mse?,
+            position_mm: self.val_position_mm?,
+            yaw_rad: self.val_yaw_rad?,
+            gripper: self.val_gripper?,
+        })
+    }
+}
+
+impl training::LoggedStep for TrainRow {
+    fn step(&self) -> u64 {
+        self.step
     }
 }
 
@@ -571,8 +605,8 @@ pub fn train_policy(
     }
     let config_json = serde_json::to_vec_pretty(config).map_err(|e| PolicyError::Config(e.to_string()))?;
     checkpoint::write_atomically(&out.join("config.json"), &config_json)?;
-    let mut log = LossLog::open(out, TrainRow::CSV_HEADER, resumed_at);
-    let save = |optimizer: &AdamW, rng: &Rng, log: &LossLog, history: &[f64]| -> Result<()> {
+    let mut log = LossLog::open(out, resumed_at);
+    let save = |optimizer: &AdamW, rng: &Rng, log: &LossLog<TrainRow>, history: &[f64]| -> Result<()> {
         let state = TrainingState { step: optimizer.step_count(), rng: rng.state() };
         let (model, ema, optim) = (policy.params.tensors()?, policy.ema_params.tensors()?, optimizer.state_tensors()?);
         let mut validation = BTreeMap::new();
@@ -641,8 +675,7 @@ pub fn train_policy(
         }
         let stats = optimizer.step(&grads)?;
         policy.update_ema(optimizer.step_count())?;
-        let mut row =
-            TrainRow { step: optimizer.step_count(), loss: value, lr, grad_norm: stats.grad_norm, validation: None };
+        let mut row = TrainRow::new(optimizer.step_count(), value, lr, stats.grad_norm);
         let last = row.step == config.steps;
         if let Some((set, cond, targets)) = &validation
             && (row.step.is_multiple_of(config.validation.every) || last)
@@ -657,10 +690,10 @@ pub fn train_policy(
             }
             history.push(scores.action_mse);
             plateau.observe(scores.action_mse);
-            row.validation = Some(scores);
+            row = row.with_validation(scores);
             last_validation = Some(scores);
         }
-        log.push(row.csv());
+        log.push(row);
         on_step(&row);
         if row.step.is_multiple_of(config.checkpoint_every) || last || plateau.reached() {
             save(&optimizer, &rng, &log, &history)?;

@@ -3,45 +3,44 @@
 
 use crate::checkpoint::write_atomically;
 use crate::{PolicyError, Result};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
 use std::path::{Path, PathBuf};
+
+/// A row of a `losses.csv`: the optimiser step it was logged at.
+pub trait LoggedStep: Serialize + DeserializeOwned {
+    fn step(&self) -> u64;
+}
 
 /// `losses.csv`: a header and one row per optimiser step, rewritten with every checkpoint.
 #[derive(Debug)]
-pub(crate) struct LossLog {
+pub(crate) struct LossLog<R> {
     path: PathBuf,
-    header: &'static str,
-    rows: Vec<String>,
+    rows: Vec<R>,
 }
 
-impl LossLog {
+impl<R: LoggedStep> LossLog<R> {
     /// A log at `out/losses.csv`. When `resumed_at` is a checkpoint's step, the rows of an existing
-    /// log up to that step are kept: later ones are redone.
-    pub fn open(out: &Path, header: &'static str, resumed_at: Option<u64>) -> Self {
+    /// log up to that step are kept: later ones are redone. A log that cannot be read is started
+    /// anew (the checkpoint, not the log, is the state a run resumes from).
+    pub fn open(out: &Path, resumed_at: Option<u64>) -> Self {
         let path = out.join("losses.csv");
         let rows = match resumed_at {
-            Some(step) => std::fs::read_to_string(&path)
-                .unwrap_or_default()
-                .lines()
-                .skip(1)
-                .filter(|l| l.split(',').next().and_then(|s| s.parse::<u64>().ok()).is_some_and(|s| s <= step))
-                .map(str::to_owned)
-                .collect(),
+            Some(step) => scenarios::read_csv::<R>(&path)
+                .map(|rows| rows.into_iter().map(|(_, row)| row).filter(|row| row.step() <= step).collect())
+                .unwrap_or_default(),
             None => Vec::new(),
         };
-        Self { path, header, rows }
+        Self { path, rows }
     }
 
-    pub fn push(&mut self, row: String) {
+    pub fn push(&mut self, row: R) {
         self.rows.push(row);
     }
 
     pub fn save(&self) -> Result<()> {
-        let mut csv = format!("{}\n", self.header);
-        for row in &self.rows {
-            csv.push_str(row);
-            csv.push('\n');
-        }
-        write_atomically(&self.path, csv.as_bytes())
+        let bytes = scenarios::to_csv(&self.rows).map_err(|e| PolicyError::Config(e.to_string()))?;
+        write_atomically(&self.path, &bytes)
     }
 }
 

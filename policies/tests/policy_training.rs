@@ -280,7 +280,7 @@ fn validation_scores_held_out_episodes_and_a_plateau_ends_training() {
 
     let mut validated = Vec::new();
     let summary = train_policy(&cfg, &split(&frames), None, &tmp.path().join("full"), |r| {
-        validated.extend(r.validation.map(|v| (r.step, v)));
+        validated.extend(r.validation().map(|v| (r.step, v)));
     })
     .expect("train");
     assert_eq!((summary.steps, summary.stopped_early), (6, false), "patience 4 outlasts 3 validations");

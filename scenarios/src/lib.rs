@@ -48,6 +48,7 @@ pub(crate) mod names;
 mod seeds;
 mod spec;
 mod success;
+mod table;
 
 pub use files::{FolderLock, LOCK_FILE, LockError, differing_fields, fingerprint, json_differences, write_atomically};
 pub use names::{DemoStyle, Embodiment, NameError, Object, Phase, Task};
@@ -56,3 +57,4 @@ pub use spec::{Action, ActionError, ActionSpec, ActionTargets, CONTROL_HZ, Camer
 pub use success::{
     FailureReason, GraspCriterion, Outcome, PegCriterion, SuccessCriterion, SuccessTracker, TaskMeasurement,
 };
+pub use table::{TableError, four_places, header, read_csv, to_csv, write_csv, zero_one};

@@ -9,7 +9,8 @@ use candle_core::Device;
 use datasets::Dataset;
 use policies::pretrain::load_encoder;
 use policies::train::TactileNorm;
-use scenarios::Object;
+use scenarios::{Object, Phase};
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -57,6 +58,17 @@ pub fn pca2(rows: &[Vec<f32>]) -> Vec<(f64, f64)> {
 
 /// Writes `latents.png` and `latents.csv` into `out` from the encoder in `encoder_dir` and the
 /// first two demos of each object in the human dataset `data`.
+/// A row of `latents.csv`: one frame's latent on the first two principal components.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LatentPoint {
+    pub object: Object,
+    pub episode: usize,
+    pub frame: usize,
+    pub phase: Phase,
+    pub pc1: f64,
+    pub pc2: f64,
+}
+
 pub fn figure(encoder_dir: &Path, data: &Path, objects: &[Object], out: &Path) -> Result<()> {
     let (_, encoder, _params) = load_encoder(&encoder_file(encoder_dir), &Device::Cpu)?;
     let dataset = Dataset::open(data)?;
@@ -86,15 +98,15 @@ pub fn figure(encoder_dir: &Path, data: &Path, objects: &[Object], out: &Path) -
         bail!("too few frames ({}) for the latent figure", rows.len());
     }
     let points = pca2(&rows);
-    let mut csv = String::from("object,episode,frame,phase,pc1,pc2\n");
+    let mut csv = Vec::with_capacity(points.len());
     let mut by_object: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
     let mut by_phase: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
     for (&(object, episode, t, phase), &(x, y)) in labels.iter().zip(&points) {
-        csv.push_str(&format!("{object},{episode},{t},{phase},{x},{y}\n"));
+        csv.push(LatentPoint { object, episode, frame: t, phase, pc1: x, pc2: y });
         by_object.entry(object.to_string()).or_default().push((x, y));
         by_phase.entry(phase.to_string()).or_default().push((x, y));
     }
-    scenarios::write_atomically(&out.join("latents.csv"), csv.as_bytes())?;
+    scenarios::write_csv(&out.join("latents.csv"), &csv)?;
     super::plots::write_scatter(
         &out.join("latents.png"),
         &[

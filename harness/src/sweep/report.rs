@@ -9,6 +9,7 @@ use crate::eval::Trial;
 use anyhow::{Context, Result, bail};
 use reports::Tally;
 use scenarios::{FailureReason, Object, Task};
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -22,14 +23,91 @@ const PAPER_TABLE: [(&str, [f64; 5]); 3] = [
 const PAPER_OBJECTS: [Object; 5] =
     [Object::Eggplant, Object::Banana, Object::Lego, Object::Screwdriver, Object::Hammer];
 
-pub const SUMMARY_HEADER: &str = "method,tactile,task,object,demos,successes,trials,rate,wilson_low,wilson_high";
+/// A row of the sweep's `trials.csv`: the cell's columns, then the trial's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellTrial {
+    pub method: Method,
+    #[serde(with = "scenarios::zero_one")]
+    pub tactile: bool,
+    pub task: Task,
+    pub object: Object,
+    pub demos: usize,
+    pub trial: u64,
+    pub seed: u64,
+    #[serde(with = "scenarios::zero_one")]
+    pub success: bool,
+    pub steps: usize,
+    pub failure: Option<FailureReason>,
+}
+
+impl CellTrial {
+    fn new(cell: &Cell, t: &Trial) -> Self {
+        let Cell { method, tactile, task, object, demos } = *cell;
+        Self {
+            method,
+            tactile,
+            task,
+            object,
+            demos,
+            trial: t.trial,
+            seed: t.seed,
+            success: t.success,
+            steps: t.steps,
+            failure: t.failure,
+        }
+    }
+}
+
+/// A row of `summary.csv`: one cell's successes with their 95% Wilson interval. `harness compare`
+/// reads these back.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SummaryRow {
+    pub method: Method,
+    #[serde(with = "scenarios::zero_one")]
+    pub tactile: bool,
+    pub task: Task,
+    pub object: Object,
+    pub demos: usize,
+    pub successes: u32,
+    pub trials: u32,
+    #[serde(serialize_with = "scenarios::four_places")]
+    pub rate: f64,
+    #[serde(serialize_with = "scenarios::four_places")]
+    pub wilson_low: f64,
+    #[serde(serialize_with = "scenarios::four_places")]
+    pub wilson_high: f64,
+}
+
+impl SummaryRow {
+    pub fn new(cell: &Cell, tally: Tally) -> Self {
+        let Cell { method, tactile, task, object, demos } = *cell;
+        let (wilson_low, wilson_high) = tally.wilson95();
+        Self {
+            method,
+            tactile,
+            task,
+            object,
+            demos,
+            successes: tally.successes,
+            trials: tally.trials,
+            rate: tally.rate(),
+            wilson_low,
+            wilson_high,
+        }
+    }
+
+    /// The cell's key columns as they are written: method, tactile, task, object, demos.
+    pub fn key(&self) -> String {
+        format!("{},{},{},{},{}", self.method, u8::from(self.tactile), self.task, self.object, self.demos)
+    }
+
+    pub fn tally(&self) -> Tally {
+        Tally::new(self.successes, self.trials)
+    }
+}
 
 fn tally(result: &CellResult) -> Tally {
     Tally::new(result.trials.iter().filter(|t| t.success).count() as u32, result.trials.len() as u32)
-}
-
-fn cell_columns(cell: &Cell) -> String {
-    format!("{},{},{},{},{}", cell.method, u8::from(cell.tactile), cell.task, cell.object, cell.demos)
 }
 
 /// The finished cells of `dirs`, which must come from one config.
@@ -149,19 +227,11 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
     let plan = Plan::new(&config);
     let missing: Vec<String> = plan.cells.iter().filter(|c| !cells.contains_key(c)).map(Cell::id).collect();
 
-    let mut trials = format!("method,tactile,task,object,demos,{}\n", Trial::CSV_HEADER);
-    let mut summary = format!("{SUMMARY_HEADER}\n");
-    for (cell, result) in &cells {
-        for t in &result.trials {
-            let _ = writeln!(trials, "{},{}", cell_columns(cell), t.csv_row());
-        }
-        let t = tally(result);
-        let (lo, hi) = t.wilson95();
-        let _ =
-            writeln!(summary, "{},{},{},{:.4},{lo:.4},{hi:.4}", cell_columns(cell), t.successes, t.trials, t.rate());
-    }
-    scenarios::write_atomically(&out.join("trials.csv"), trials.as_bytes())?;
-    scenarios::write_atomically(&out.join("summary.csv"), summary.as_bytes())?;
+    let trials: Vec<CellTrial> =
+        cells.iter().flat_map(|(cell, result)| result.trials.iter().map(move |t| CellTrial::new(cell, t))).collect();
+    let summary: Vec<SummaryRow> = cells.iter().map(|(cell, result)| SummaryRow::new(cell, tally(result))).collect();
+    scenarios::write_csv(&out.join("trials.csv"), &trials)?;
+    scenarios::write_csv(&out.join("summary.csv"), &summary)?;
 
     let in_distribution = config.objects[0];
     let curve: Vec<Series> = config
