@@ -49,7 +49,7 @@ pub struct DemosArgs {
     #[arg(long, default_value_t = DEFAULT_RETRY_SHARE)]
     retry_share: f64,
     /// Episodes per data file (also the granularity of resuming).
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = DEFAULT_EPISODES_PER_FILE)]
     episodes_per_file: usize,
     /// Worker threads (default: all cores). The output does not depend on it.
     #[arg(long)]
@@ -59,11 +59,88 @@ pub struct DemosArgs {
     out: Option<PathBuf>,
 }
 
+/// Episodes per data file by default.
+pub const DEFAULT_EPISODES_PER_FILE: usize = 20;
+
 /// The most episodes per object a dataset may hold (the paper uses 1000).
 pub const MAX_PER_OBJECT: usize = 1_000_000;
 
 /// The share of demonstrations with a missed first grasp that `harness demos` and the sweep make.
 pub const DEFAULT_RETRY_SHARE: f64 = 0.25;
+
+/// What `harness demos` makes: validated once, run by [`make`]. The sweep builds one per dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemosPlan {
+    pub style: DemoStyle,
+    pub task: Task,
+    pub objects: Vec<Object>,
+    pub per_object: usize,
+    pub seed: u64,
+    pub image_size: usize,
+    pub retry_share: f64,
+    pub episodes_per_file: usize,
+    /// Worker threads; `None` for all cores. The output does not depend on it.
+    pub threads: Option<usize>,
+    pub out: PathBuf,
+}
+
+impl DemosArgs {
+    fn plan(&self) -> Result<DemosPlan> {
+        let (Some(style), Some(out)) = (self.style, self.out.clone()) else { bail!("--style and --out are required") };
+        let objects: Vec<Object> = if self.objects == "all" {
+            self.task.objects().to_vec()
+        } else {
+            self.objects.split(',').map(|o| o.trim().parse::<Object>()).collect::<Result<_, _>>()?
+        };
+        let plan = DemosPlan {
+            style,
+            task: self.task,
+            objects,
+            per_object: self.per_object,
+            seed: self.seed,
+            image_size: self.image_size,
+            retry_share: self.retry_share,
+            episodes_per_file: self.episodes_per_file,
+            threads: self.threads,
+            out,
+        };
+        plan.validate()?;
+        Ok(plan)
+    }
+}
+
+impl DemosPlan {
+    /// Refuses any setting out of range, naming its flag, before anything is written.
+    pub fn validate(&self) -> Result<()> {
+        for (i, &object) in self.objects.iter().enumerate() {
+            self.task.check_object(object)?;
+            if self.objects[..i].contains(&object) {
+                bail!("--objects names {object} twice");
+            }
+        }
+        if self.objects.is_empty() {
+            bail!("--objects names no object");
+        }
+        if self.per_object == 0 || self.episodes_per_file == 0 {
+            bail!("--per-object and --episodes-per-file must be at least 1");
+        }
+        for (flag, value) in [("--per-object", self.per_object), ("--episodes-per-file", self.episodes_per_file)] {
+            if value > MAX_PER_OBJECT {
+                bail!("{flag} {value} must be at most {MAX_PER_OBJECT}");
+            }
+        }
+        if let Some(threads) = self.threads.filter(|&t| t == 0 || t > crate::MAX_THREADS) {
+            bail!("--threads {threads} must be in 1..={}", crate::MAX_THREADS);
+        }
+        self.sim_config().validate()?;
+        DemoOptions { retry_share: self.retry_share }.validate().context("--retry-share")?;
+        Ok(())
+    }
+
+    fn sim_config(&self) -> SimConfig {
+        SimConfig { image_width: self.image_size, image_height: self.image_size, ..SimConfig::default() }
+    }
+}
 
 pub fn run(args: DemosArgs) -> Result<()> {
     if let Some(dir) = &args.check {
@@ -74,69 +151,51 @@ pub fn run(args: DemosArgs) -> Result<()> {
             if args.fast { Depth::Structure } else { Depth::Content },
         );
     }
-    let (Some(style), Some(out)) = (args.style, args.out.clone()) else { bail!("--style and --out are required") };
-    let objects: Vec<Object> = if args.objects == "all" {
-        args.task.objects().to_vec()
-    } else {
-        args.objects.split(',').map(|o| o.trim().parse::<Object>()).collect::<Result<_, _>>()?
-    };
-    for (i, &object) in objects.iter().enumerate() {
-        args.task.check_object(object)?;
-        if objects[..i].contains(&object) {
-            bail!("--objects names {object} twice");
-        }
-    }
-    if args.per_object == 0 || args.episodes_per_file == 0 {
-        bail!("--per-object and --episodes-per-file must be at least 1");
-    }
-    for (flag, value) in [("--per-object", args.per_object), ("--episodes-per-file", args.episodes_per_file)] {
-        if value > MAX_PER_OBJECT {
-            bail!("{flag} {value} must be at most {MAX_PER_OBJECT}");
-        }
-    }
-    if let Some(threads) = args.threads.filter(|&t| t == 0 || t > crate::MAX_THREADS) {
-        bail!("--threads {threads} must be in 1..={}", crate::MAX_THREADS);
-    }
-    let sim_config = SimConfig { image_width: args.image_size, image_height: args.image_size, ..SimConfig::default() };
-    sim_config.validate()?;
-    let options = DemoOptions { retry_share: args.retry_share };
-    options.validate().context("--retry-share")?;
+    make(&args.plan()?)
+}
+
+/// Makes the plan's dataset (resuming one left unfinished), then checks its structure.
+pub fn make(plan: &DemosPlan) -> Result<()> {
+    plan.validate()?;
+    let sim_config = plan.sim_config();
+    let options = DemoOptions { retry_share: plan.retry_share };
     let spec = DatasetSpec {
-        style,
-        task: args.task,
-        objects: objects.clone(),
-        episodes_per_object: args.per_object,
-        seed: args.seed,
+        style: plan.style,
+        task: plan.task,
+        objects: plan.objects.clone(),
+        episodes_per_object: plan.per_object,
+        seed: plan.seed,
         fps: scenarios::CONTROL_HZ as u32,
-        image_width: args.image_size,
-        image_height: args.image_size,
+        image_width: plan.image_size,
+        image_height: plan.image_size,
         cameras: CameraName::ALL.iter().map(|c| c.name().to_owned()).collect(),
         tactile_rows: sim_config.tactile.rows,
         tactile_cols: sim_config.tactile.cols,
-        episodes_per_file: args.episodes_per_file,
-        retry_share: args.retry_share,
+        episodes_per_file: plan.episodes_per_file,
+        retry_share: plan.retry_share,
     };
-    let _lock = scenarios::FolderLock::acquire(&out)?;
-    let mut writer = DatasetWriter::open(&out, spec.clone())?;
+    let out = &plan.out;
+    let _lock = scenarios::FolderLock::acquire(out)?;
+    let mut writer = DatasetWriter::open(out, spec.clone())?;
     if writer.is_complete() {
         println!("{} is already complete", out.display());
-        return check(&out, None, 0, Depth::Structure);
+        return check(out, None, 0, Depth::Structure);
     }
-    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
-    let total = (objects.len() * args.per_object) as u64;
+    let threads = plan.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
+    let total = (plan.objects.len() * plan.per_object) as u64;
     let bar = crate::progress::bar(total, "demos", "per_sec").with_position(writer.episodes_done() as u64);
     let mut attempts: BTreeMap<Object, u64> = BTreeMap::new();
-    for (k, &object) in objects.iter().enumerate() {
-        let kept_before = writer.episodes_done().saturating_sub(k * args.per_object).min(args.per_object);
+    for (k, &object) in plan.objects.iter().enumerate() {
+        let kept_before = writer.episodes_done().saturating_sub(k * plan.per_object).min(plan.per_object);
         let first_attempt = writer.last_attempt(object).map_or(0, |a| a + 1);
-        let needed = args.per_object - kept_before;
+        let needed = plan.per_object - kept_before;
         let job = Job {
             config: &sim_config,
-            task: args.task,
+            task: plan.task,
             object,
-            style,
+            style: plan.style,
             options,
-            base_seed: args.seed,
+            base_seed: plan.seed,
             first: first_attempt,
             needed,
             threads,
@@ -151,11 +210,11 @@ pub fn run(args: DemosArgs) -> Result<()> {
             &bar,
         )?;
         attempts.insert(object, tried);
-        bar.set_message(format!("{object}: kept {} of {} attempts", args.per_object, tried));
+        bar.set_message(format!("{object}: kept {} of {} attempts", plan.per_object, tried));
     }
     writer.finish(&attempts)?;
     bar.finish();
-    check(&out, None, 0, Depth::Structure)
+    check(out, None, 0, Depth::Structure)
 }
 
 /// The demos of one object still to make.

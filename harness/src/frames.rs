@@ -4,8 +4,9 @@
 use anyhow::{Context, Result};
 use candle_core::{Device, Tensor};
 use datasets::Dataset;
-use policies::encoder::EncoderInput;
-use policies::train::{FrameSource, TactileNorm};
+use policies::models::encoder::EncoderInput;
+use policies::models::observation::TactileNorm;
+use policies::training::FrameSource;
 
 pub struct Frames {
     /// Per frame, the views' RGB bytes one after another (HWC each).

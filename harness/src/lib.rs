@@ -1,5 +1,6 @@
 //! The JIF bench command line as a library, so that end-to-end tests drive exactly what users run.
 
+mod choices;
 mod compare;
 mod demos;
 mod eval;

@@ -1,31 +1,17 @@
 //! `harness pretrain`: pre-train the ViTacT encoder on a demonstration dataset (JIF or TCL).
 
+use crate::choices::{JifObjective, ModelSize};
 use crate::frames::Frames;
 use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
 use datasets::Dataset;
-use policies::encoder::{EncoderConfig, EncoderInput};
-use policies::jif::{Objective, Regularised};
-use policies::pretrain::{Method, PretrainConfig, PretrainData, pretrain};
+use policies::models::encoder::{EncoderConfig, EncoderInput};
+use policies::models::jif::{Objective, Regularised};
+use policies::models::tcl::TclBatch;
 use policies::rng::Rng;
-use policies::tcl::TclBatch;
-use policies::train::FrameSource;
+use policies::training::FrameSource;
+use policies::training::pretrain::{Method, PretrainConfig, PretrainData, pretrain};
 use std::path::PathBuf;
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum MethodArg {
-    Jif,
-    Tcl,
-}
-
-/// Which reading of JIF's loss (see `policies::jif::Objective`).
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum ObjectiveArg {
-    /// The paper's equation as written: covariance of the predictions, raw cosine (collapses).
-    Literal,
-    /// Covariance of the encoder's latents (DynaMo's code), centred cosine, variance floor.
-    AntiCollapse,
-}
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum RegularisedArg {
@@ -33,23 +19,15 @@ enum RegularisedArg {
     Latents,
 }
 
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum Preset {
-    /// Sized for a 2-core CPU.
-    Small,
-    /// The paper's encoder (ResNet-18 per view, wider transformer).
-    Paper,
-}
-
 #[derive(Debug, Args)]
 pub struct PretrainArgs {
-    #[arg(long, value_enum, default_value = "jif")]
-    method: MethodArg,
+    #[arg(long, default_value = "jif", value_parser = crate::choices::method_parser())]
+    method: Method,
     /// A dataset made by `harness demos` (human demonstrations for the paper's setting).
     #[arg(long)]
     data: PathBuf,
     #[arg(long, value_enum, default_value = "small")]
-    preset: Preset,
+    preset: ModelSize,
     /// Leave the tactile tokens out (the no-touch condition).
     #[arg(long)]
     no_tactile: bool,
@@ -62,11 +40,11 @@ pub struct PretrainArgs {
     /// Training seed (initial weights, batches, noise).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = DEFAULT_CHECKPOINT_EVERY)]
     checkpoint_every: u64,
     /// JIF only: the reading of its loss.
     #[arg(long, value_enum, default_value = "anti-collapse")]
-    objective: ObjectiveArg,
+    objective: JifObjective,
     /// JIF only: which latents the covariance regulariser decorrelates (overrides --objective).
     #[arg(long, value_enum)]
     regularise: Option<RegularisedArg>,
@@ -121,69 +99,114 @@ impl PretrainData for Frames {
     }
 }
 
-pub fn run(args: PretrainArgs) -> Result<()> {
-    let dataset = Dataset::open(&args.data)?;
-    let spec = dataset.spec();
-    if dataset.episodes().len() < 2 {
-        bail!("{} holds {} episode(s); pre-training needs at least 2", args.data.display(), dataset.episodes().len());
+/// Optimiser steps between checkpoints by default.
+pub const DEFAULT_CHECKPOINT_EVERY: u64 = 200;
+
+/// What `harness pretrain` makes: validated once, run by [`make`]. The sweep builds one per encoder.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PretrainPlan {
+    pub method: Method,
+    pub data: PathBuf,
+    pub model: ModelSize,
+    pub tactile: bool,
+    pub steps: u64,
+    pub batch: usize,
+    pub lr: f64,
+    /// Training seed, mapped into the training seed domain.
+    pub seed: u64,
+    pub checkpoint_every: u64,
+    /// JIF's loss (TCL ignores it), its weights included.
+    pub objective: Objective,
+    pub beta: Option<f64>,
+    pub lambda: Option<f64>,
+    pub out: PathBuf,
+}
+
+impl PretrainArgs {
+    fn plan(&self) -> PretrainPlan {
+        let mut objective = self.objective.objective();
+        if let Some(regularise) = self.regularise {
+            objective.regularised = match regularise {
+                RegularisedArg::Predictions => Regularised::Predictions,
+                RegularisedArg::Latents => Regularised::Latents,
+            };
+        }
+        objective.centred_cosine = self.centred_cosine.unwrap_or(objective.centred_cosine);
+        objective.variance_weight = self.variance_weight.unwrap_or(objective.variance_weight);
+        PretrainPlan {
+            method: self.method,
+            data: self.data.clone(),
+            model: self.preset,
+            tactile: !self.no_tactile,
+            steps: self.steps,
+            batch: self.batch,
+            lr: self.lr,
+            seed: self.seed,
+            checkpoint_every: self.checkpoint_every,
+            objective,
+            beta: self.beta,
+            lambda: self.lambda,
+            out: self.out.clone(),
+        }
     }
-    let base = match args.preset {
-        Preset::Small => EncoderConfig::small(),
-        Preset::Paper => EncoderConfig::paper(),
-    };
-    let encoder = EncoderConfig {
-        views: spec.cameras.len(),
-        taxels: spec.tactile_rows * spec.tactile_cols,
-        tactile: !args.no_tactile,
-        ..base
-    };
-    let method = match args.method {
-        MethodArg::Jif => Method::Jif,
-        MethodArg::Tcl => Method::Tcl,
-    };
-    if !(args.lr > 0.0 && args.lr < 1.0) {
-        bail!("--lr {} must be in (0, 1)", args.lr);
-    }
-    let mut config = PretrainConfig::new(method, encoder);
-    config.steps = args.steps;
-    config.batch_size = args.batch;
-    config.optimizer.lr = args.lr;
-    // Training seeds live in their own domain, apart from demonstration and evaluation seeds.
-    config.seed = scenarios::run_seed(scenarios::SeedDomain::Train, args.seed);
-    config.checkpoint_every = args.checkpoint_every;
-    let mut objective = match args.objective {
-        ObjectiveArg::Literal => Objective::literal(),
-        ObjectiveArg::AntiCollapse => Objective::anti_collapse(),
-    };
-    if let Some(regularise) = args.regularise {
-        objective.regularised = match regularise {
-            RegularisedArg::Predictions => Regularised::Predictions,
-            RegularisedArg::Latents => Regularised::Latents,
+}
+
+impl PretrainPlan {
+    /// The pre-training config for `dataset`, every setting checked.
+    fn config(&self, dataset: &Dataset) -> Result<PretrainConfig> {
+        if !(self.lr > 0.0 && self.lr < 1.0) {
+            bail!("--lr {} must be in (0, 1)", self.lr);
+        }
+        let spec = dataset.spec();
+        let encoder = EncoderConfig {
+            views: spec.cameras.len(),
+            taxels: spec.tactile_rows * spec.tactile_cols,
+            tactile: self.tactile,
+            ..self.model.encoder()
         };
+        let mut config = PretrainConfig::new(self.method, encoder);
+        config.steps = self.steps;
+        config.batch_size = self.batch;
+        config.optimizer.lr = self.lr;
+        // Training seeds live in their own domain, apart from demonstration and evaluation seeds.
+        config.seed = scenarios::run_seed(scenarios::SeedDomain::Train, self.seed);
+        config.checkpoint_every = self.checkpoint_every;
+        config.jif.objective = self.objective;
+        config.jif.beta = self.beta.unwrap_or(config.jif.beta);
+        config.jif.lambda = self.lambda.unwrap_or(config.jif.lambda);
+        config.validate()?;
+        Ok(config)
     }
-    objective.centred_cosine = args.centred_cosine.unwrap_or(objective.centred_cosine);
-    objective.variance_weight = args.variance_weight.unwrap_or(objective.variance_weight);
-    config.jif.objective = objective;
-    config.jif.beta = args.beta.unwrap_or(config.jif.beta);
-    config.jif.lambda = args.lambda.unwrap_or(config.jif.lambda);
-    config.validate()?;
-    let _lock = scenarios::FolderLock::acquire(&args.out)?;
+}
+
+pub fn run(args: PretrainArgs) -> Result<()> {
+    make(&args.plan())
+}
+
+/// Pre-trains the plan's encoder into its folder (resuming a run found there), then probes it.
+pub fn make(plan: &PretrainPlan) -> Result<()> {
+    let dataset = Dataset::open(&plan.data)?;
+    if dataset.episodes().len() < 2 {
+        bail!("{} holds {} episode(s); pre-training needs at least 2", plan.data.display(), dataset.episodes().len());
+    }
+    let config = plan.config(&dataset)?;
+    let _lock = scenarios::FolderLock::acquire(&plan.out)?;
     let frames = Frames::load(&dataset, dataset.episodes().len())?;
-    let (label, name) = match args.method {
-        MethodArg::Jif => ("pretrain jif", "JIF"),
-        MethodArg::Tcl => ("pretrain tcl", "TCL"),
+    let (label, name) = match plan.method {
+        Method::Jif => ("pretrain jif", "JIF"),
+        Method::Tcl => ("pretrain tcl", "TCL"),
     };
     let bar = crate::progress::bar(config.steps, label, "per_sec");
-    pretrain(&config, &frames, &args.out, |row| {
+    pretrain(&config, &frames, &plan.out, |row| {
         bar.set_position(row.step);
         bar.set_message(format!("loss {:.4}", row.loss));
     })?;
     bar.finish();
-    println!("wrote {}: encoder.safetensors, checkpoint.safetensors, losses.csv, config.json", args.out.display());
+    println!("wrote {}: encoder.safetensors, checkpoint.safetensors, losses.csv, config.json", plan.out.display());
     // What the encoder keeps of its own data, beside raw pixels and a random encoder.
-    if let Some(results) = crate::probe::probe_pretrained(&args.data, &dataset, &args.out, name)? {
+    if let Some(results) = crate::probe::probe_pretrained(&plan.data, &dataset, &plan.out, name)? {
         print!("{}", crate::probe::markdown(&results));
-        println!("wrote {}: probe.json, probe.md, probe.png", args.out.display());
+        println!("wrote {}: probe.json, probe.md, probe.png", plan.out.display());
     }
     Ok(())
 }

@@ -9,12 +9,13 @@ use anyhow::{Context, Result, bail};
 use candle_core::{Device, Tensor};
 use clap::Args;
 use datasets::Dataset;
-use policies::checkpoint;
-use policies::encoder::{EncoderConfig, EncoderInput, ViTacT};
+use policies::models::encoder::{EncoderConfig, EncoderInput, ViTacT};
 use policies::params::Params;
-use policies::pretrain::load_encoder;
 use policies::probe::{EpisodeSplit, Pca, ProbeData, ProbeResult, probe};
-use policies::train::{FrameSource, PolicyRunner};
+use policies::runner::PolicyRunner;
+use policies::training::FrameSource;
+use policies::training::checkpoint;
+use policies::training::pretrain::load_encoder;
 use scenarios::Phase;
 use std::path::{Path, PathBuf};
 

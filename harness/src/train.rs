@@ -1,26 +1,19 @@
 //! `harness train`: a diffusion policy on robot (teleop) demonstrations, on top of a pre-trained
 //! encoder (frozen or fine-tuned) or with the DP baseline's CNN per view trained end to end.
 
+use crate::choices::{EncoderChoice, ModelSize};
 use crate::frames::Frames;
 use anyhow::{Context, Result, bail};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use datasets::Dataset;
-use policies::checkpoint;
-use policies::encoder::EncoderConfig;
-use policies::policy::PolicyConfig;
-use policies::train::{BaselineConfig, Demos, EncoderSetup, TrainConfig, TrainRow, TrainSummary, train_policy};
-use policies::validation::ValidationConfig;
+use policies::models::encoder::EncoderConfig;
+use policies::models::observation::EncoderSetup;
+use policies::training::checkpoint;
+use policies::training::validation::ValidationConfig;
+use policies::training::{Demos, TrainConfig, TrainRow, TrainSummary, train_policy};
 use scenarios::{ActionSpec, ActionTargets, Task};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Preset {
-    /// Sized for a 2-core CPU.
-    Small,
-    /// The paper's sizes.
-    Paper,
-}
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -28,7 +21,7 @@ pub struct TrainArgs {
     /// `harness pretrain` (its encoder.safetensors) for DP + JIF / DP + TCL, or `state` for the
     /// oracle that sees no images but the object's pose (`observation.environment_state`).
     #[arg(long)]
-    encoder: String,
+    encoder: EncoderChoice,
     /// A teleop dataset made by `harness demos --style teleop`.
     #[arg(long)]
     data: PathBuf,
@@ -45,7 +38,7 @@ pub struct TrainArgs {
     init_weights: Option<PathBuf>,
     /// Policy (and baseline encoder) sizes.
     #[arg(long, value_enum, default_value = "small")]
-    preset: Preset,
+    preset: ModelSize,
     /// With `--encoder none`: leave the taxel readings out of the baseline's features.
     #[arg(long)]
     no_tactile: bool,
@@ -170,15 +163,16 @@ fn weights_fingerprint(weights: &BTreeMap<String, candle_core::Tensor>) -> Resul
     Ok(format!("{:016x}", scenarios::fingerprint(&bytes)))
 }
 
-/// What a training run needs besides its data: the encoder set-up and weights and the sizes.
+/// What `harness train` makes: validated once, run by [`make`]. The sweep builds one per policy.
 #[derive(Debug, Clone)]
 pub struct TrainPlan {
-    pub encoder: Option<PathBuf>,
-    /// The privileged-state oracle: no encoder, the environment state appended to the state.
-    pub privileged_state: bool,
+    /// A teleop dataset: training takes its first `demos` episodes, validation its last.
+    pub data: PathBuf,
+    pub demos: usize,
+    pub encoder: EncoderChoice,
     pub fine_tune: bool,
     pub init_weights: Option<PathBuf>,
-    pub preset: Preset,
+    pub model: ModelSize,
     pub tactile: bool,
     pub action_targets: ActionTargets,
     pub budget: Budget,
@@ -190,6 +184,7 @@ pub struct TrainPlan {
     pub seed: u64,
     /// Checkpoints per run (at least one every this many steps: steps / checkpoints).
     pub checkpoints: u64,
+    pub out: PathBuf,
 }
 
 /// How many optimiser steps a run may take.
@@ -219,9 +214,22 @@ impl Budget {
 }
 
 impl TrainPlan {
-    /// Refuses numbers out of range before any data is read, naming the flag and the range.
+    /// Refuses numbers out of range and flags that do not go together before any data is read,
+    /// naming the flag and the range.
     pub fn validate(&self) -> Result<()> {
         use policies::training::{MAX_BATCH, MAX_STEPS};
+        match (&self.encoder, self.fine_tune, &self.init_weights) {
+            (EncoderChoice::None | EncoderChoice::State, true, _) => {
+                bail!("--fine-tune needs a pre-trained encoder (--encoder DIR)")
+            }
+            (EncoderChoice::State, _, Some(_)) => {
+                bail!("--init-weights is for the DP baseline's CNNs; `--encoder state` has none")
+            }
+            (EncoderChoice::Pretrained(_), _, Some(_)) => {
+                bail!("--init-weights is for the DP baseline (--encoder none); a pre-trained encoder brings its own")
+            }
+            _ => {}
+        }
         let (steps, max_steps, epochs) = match self.budget {
             Budget::Steps(steps) => (steps, MAX_STEPS, 1),
             Budget::Epochs { epochs, max_steps } => (1, max_steps, epochs),
@@ -247,9 +255,19 @@ impl TrainPlan {
     }
 }
 
-/// Trains a policy on the first `demos` episodes of `dataset` into `out`, validating it on the
-/// dataset's last `plan.validation_episodes`, showing progress.
-pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, label: &str) -> Result<TrainSummary> {
+/// Trains the plan's policy into its folder (resuming a run found there), showing progress
+/// under `label`.
+pub fn make(plan: &TrainPlan, label: &str) -> Result<TrainSummary> {
+    plan.validate()?;
+    let dataset = Dataset::open(&plan.data)?;
+    let _lock = scenarios::FolderLock::acquire(&plan.out)?;
+    train(plan, &dataset, label)
+}
+
+/// Trains a policy on the first `plan.demos` episodes of `dataset`, validating it on the
+/// dataset's last `plan.validation_episodes`.
+fn train(plan: &TrainPlan, dataset: &Dataset, label: &str) -> Result<TrainSummary> {
+    let (demos, out) = (plan.demos, plan.out.as_path());
     let spec = dataset.spec();
     if !spec.has_actions() {
         bail!("the dataset holds {:?} demonstrations without actions; a policy trains on teleop demos", spec.style);
@@ -268,8 +286,8 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
         );
     }
     let (setup, weights) = match &plan.encoder {
-        _ if plan.privileged_state => (EncoderSetup::StateOnly, None),
-        Some(dir) => {
+        EncoderChoice::State => (EncoderSetup::StateOnly, None),
+        EncoderChoice::Pretrained(dir) => {
             let (config, weights) = pretrained_encoder(dir)
                 .with_context(|| format!("loading the pre-trained encoder from {}", dir.display()))?;
             if config.views != spec.cameras.len() {
@@ -278,13 +296,9 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
             let setup = if plan.fine_tune { EncoderSetup::FineTuned(config) } else { EncoderSetup::Frozen(config) };
             (setup, Some(weights))
         }
-        None => {
+        EncoderChoice::None => {
             let taxels = if plan.tactile { spec.tactile_len() } else { 0 };
-            let views = spec.cameras.len();
-            let config = match plan.preset {
-                Preset::Small => BaselineConfig::small(views, taxels),
-                Preset::Paper => BaselineConfig::paper(views, taxels),
-            };
+            let config = plan.model.baseline(spec.cameras.len(), taxels);
             let weights = plan
                 .init_weights
                 .as_ref()
@@ -303,7 +317,7 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
     // The policy owns the per-frame state and actions; the frames keep what the encoder reads.
     let recorded = frames.actions.take().context("the dataset has no actions")?;
     let mut proprio = std::mem::take(&mut frames.state);
-    if plan.privileged_state {
+    if plan.encoder == EncoderChoice::State {
         for (row, environment) in proprio.iter_mut().zip(&frames.environment) {
             row.extend(oracle_features(environment));
         }
@@ -322,10 +336,7 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
     let training_frames: usize = data.episodes.iter().map(|e| e.1).sum();
     let steps = plan.budget.steps(training_frames, plan.batch)?;
     let action_dim = ActionSpec::DIM;
-    let policy = match plan.preset {
-        Preset::Small => PolicyConfig::small(obs_dim, action_dim),
-        Preset::Paper => PolicyConfig::paper(obs_dim, action_dim),
-    };
+    let policy = plan.model.policy(obs_dim, action_dim);
     let config = TrainConfig {
         policy,
         encoder: setup,
@@ -335,7 +346,7 @@ pub fn train(plan: &TrainPlan, dataset: &Dataset, demos: usize, out: &Path, labe
         encoder_weights: weights.as_ref().map(weights_fingerprint).transpose()?,
         steps,
         batch_size: plan.batch,
-        optimizer: policies::optim::AdamWConfig { lr: plan.lr, ..Default::default() },
+        optimizer: policies::training::optim::AdamWConfig { lr: plan.lr, ..Default::default() },
         warmup_steps: (steps / 20).min(500),
         // Training seeds live in their own domain, apart from demonstration and evaluation seeds.
         seed: scenarios::run_seed(scenarios::SeedDomain::Train, plan.seed),
@@ -397,23 +408,13 @@ pub fn write_training_plot(out: &Path) -> Result<()> {
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
-    let privileged_state = args.encoder == "state";
-    let encoder = (args.encoder != "none" && !privileged_state).then(|| PathBuf::from(&args.encoder));
-    if encoder.is_none() && args.fine_tune {
-        bail!("--fine-tune needs a pre-trained encoder (--encoder DIR)");
-    }
-    if privileged_state && args.init_weights.is_some() {
-        bail!("--init-weights is for the DP baseline's CNNs; `--encoder state` has none");
-    }
-    if encoder.is_some() && args.init_weights.is_some() {
-        bail!("--init-weights is for the DP baseline (--encoder none); a pre-trained encoder brings its own");
-    }
     let plan = TrainPlan {
-        encoder,
-        privileged_state,
+        data: args.data,
+        demos: args.demos,
+        encoder: args.encoder,
         fine_tune: args.fine_tune,
         init_weights: args.init_weights,
-        preset: args.preset,
+        model: args.preset,
         tactile: !args.no_tactile,
         action_targets: args.actions,
         budget: match args.steps {
@@ -426,11 +427,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
         lr: args.lr,
         seed: args.seed,
         checkpoints: args.checkpoints,
+        out: args.out,
     };
-    plan.validate()?;
-    let dataset = Dataset::open(&args.data)?;
-    let _lock = scenarios::FolderLock::acquire(&args.out)?;
-    let summary = train(&plan, &dataset, args.demos, &args.out, "train")?;
+    let summary = make(&plan, "train")?;
     let ending = if summary.stopped_early { "stopped at the validation plateau" } else { "the whole budget" };
     println!("trained {} steps ({ending})", summary.steps);
     if let Some(v) = summary.last_validation {
@@ -445,7 +444,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     println!(
         "wrote {}: policy.safetensors, checkpoint.safetensors, losses.csv, losses.png, config.json",
-        args.out.display()
+        plan.out.display()
     );
     Ok(())
 }

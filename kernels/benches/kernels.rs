@@ -45,10 +45,8 @@ fn main() -> Result<()> {
     let w = var(&[32, 32, 3, 3], 0.0)?;
     let (xc, wc) = (x.as_tensor().clone(), w.as_tensor().clone());
     let (xc2, wc2) = (xc.clone(), wc.clone());
-    let conv: (Op, Op) = (
-        Box::new(move || kernels::conv2d(&xc, &wc, 1, (1, 1))),
-        Box::new(move || xc2.conv2d(&wc2, 1, 1, 1, 1)),
-    );
+    let conv: (Op, Op) =
+        (Box::new(move || kernels::conv2d(&xc, &wc, 1, (1, 1))), Box::new(move || xc2.conv2d(&wc2, 1, 1, 1, 1)));
 
     let g = var(&[64, 64, 16, 16], 0.5)?;
     let (gw, gb) = (var(&[64], 1.0)?, var(&[64], 0.0)?);
@@ -90,10 +88,8 @@ fn main() -> Result<()> {
 
     let m = var(&[64, 128, 16], 0.0)?;
     let (mt, mt2) = (m.as_tensor().clone(), m.as_tensor().clone());
-    let mish: (Op, Op) = (
-        Box::new(move || kernels::mish(&mt)),
-        Box::new(move || &mt2 * mt2.exp()?.affine(1.0, 1.0)?.log()?.tanh()?),
-    );
+    let mish: (Op, Op) =
+        (Box::new(move || kernels::mish(&mt)), Box::new(move || &mt2 * mt2.exp()?.affine(1.0, 1.0)?.log()?.tanh()?));
 
     let b = var(&[64, 128, 16], 0.0)?;
     let bias = var(&[128], 0.0)?;

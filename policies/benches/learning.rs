@@ -21,13 +21,13 @@
 //! and asks them in turn, so that the two sides of every ratio are timed seconds apart.
 
 use candle_core::{D, Device, Module, Tensor};
-use policies::conv::Conv2d;
-use policies::encoder::{EncoderConfig, EncoderInput};
-use policies::jif::{Jif, JifConfig};
-use policies::optim::{AdamW, AdamWConfig};
+use policies::models::encoder::{EncoderConfig, EncoderInput};
+use policies::models::jif::{Jif, JifConfig};
+use policies::models::policy::{DiffusionPolicy, PolicyConfig};
+use policies::nn::Conv2d;
 use policies::params::Params;
-use policies::policy::{DiffusionPolicy, PolicyConfig};
 use policies::rng::Rng;
+use policies::training::optim::{AdamW, AdamWConfig};
 use std::time::Instant;
 
 /// The harness binary's allocator, so that the timings are the ones training sees.

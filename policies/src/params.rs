@@ -2,7 +2,6 @@
 //! RNG instead of candle's unseedable one. Models are built from [`Params::var_builder`] exactly as
 //! from a `VarMap`, in candle's usual style.
 
-use crate::kernels::{contiguous_inputs, map_zip};
 use crate::rng::Rng;
 use crate::{PolicyError, Result};
 use candle_core::{DType, Device, Shape, Tensor, Var};
@@ -129,11 +128,7 @@ impl Params {
         let theirs = other.lock()?;
         for (name, var) in mine.iter() {
             let source = theirs.get(name).ok_or_else(|| PolicyError::Config(format!("EMA source lacks `{name}`")))?;
-            var.set(
-                &var.as_tensor()
-                    .contiguous()?
-                    .apply_op2_no_bwd(&source.as_tensor().contiguous()?, &Blend(rate as f32))?,
-            )?;
+            var.set(&kernels::blend(var.as_tensor(), source.as_tensor(), rate as f32)?)?;
         }
         Ok(())
     }
@@ -186,31 +181,6 @@ impl SimpleBackend for Params {
 
     fn contains_tensor(&self, name: &str) -> bool {
         self.vars.lock().map(|v| v.contains_key(name)).unwrap_or(false)
-    }
-}
-
-/// `a * rate + b * (1 - rate)` in one pass: the EMA update of one variable.
-struct Blend(f32);
-
-impl candle_core::CustomOp2 for Blend {
-    fn name(&self) -> &'static str {
-        "blend"
-    }
-
-    fn cpu_fwd(
-        &self,
-        a: &candle_core::CpuStorage,
-        al: &candle_core::Layout,
-        b: &candle_core::CpuStorage,
-        bl: &candle_core::Layout,
-    ) -> candle_core::Result<(candle_core::CpuStorage, Shape)> {
-        let [a_values, b_values] = contiguous_inputs([(a, al), (b, bl)], "blend")?;
-        if a_values.len() != b_values.len() {
-            candle_core::bail!("blend of {} and {} values", a_values.len(), b_values.len());
-        }
-        let rate = self.0;
-        let values = map_zip([a_values, b_values], |[a, b]| a * rate + b * (1.0 - rate));
-        Ok((candle_core::CpuStorage::F32(values), al.shape().clone()))
     }
 }
 

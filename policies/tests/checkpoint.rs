@@ -3,11 +3,11 @@
 
 use candle_core::{Device, Tensor};
 use policies::PolicyError;
-use policies::checkpoint::{self, TrainingState};
-use policies::diffusion::ScheduleConfig;
-use policies::optim::{AdamW, AdamWConfig};
-use policies::policy::{DiffusionPolicy, PolicyConfig};
+use policies::models::diffusion::ScheduleConfig;
+use policies::models::policy::{DiffusionPolicy, PolicyConfig};
 use policies::rng::Rng;
+use policies::training::checkpoint::{self, TrainingState};
+use policies::training::optim::{AdamW, AdamWConfig};
 use std::collections::BTreeMap;
 
 fn config() -> PolicyConfig {

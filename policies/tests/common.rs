@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 use candle_core::{Device, Tensor, Var};
-use policies::encoder::{CnnConfig, EncoderConfig, EncoderInput, Pooling};
+use policies::models::encoder::{CnnConfig, EncoderConfig, EncoderInput, Pooling};
 use policies::params::Params;
 use policies::rng::Rng;
 

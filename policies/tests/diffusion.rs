@@ -3,10 +3,10 @@
 mod common;
 
 use candle_core::{Device, Tensor};
-use policies::diffusion::ScheduleConfig;
-use policies::optim::{AdamW, AdamWConfig, cosine_lr};
-use policies::policy::{DiffusionPolicy, PolicyConfig};
+use policies::models::diffusion::ScheduleConfig;
+use policies::models::policy::{DiffusionPolicy, PolicyConfig};
 use policies::rng::Rng;
+use policies::training::optim::{AdamW, AdamWConfig, cosine_lr};
 
 fn tiny_policy(obs_dim: usize, action_dim: usize, horizon: usize, tasks: usize) -> PolicyConfig {
     PolicyConfig {

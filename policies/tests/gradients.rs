@@ -6,13 +6,13 @@ use candle_core::Device;
 use candle_core::Module;
 
 use common::{assert_every_variable_learns, max_gradient_error, random_input, tiny_encoder};
-use policies::encoder::ViTacT;
-use policies::jif::{Jif, JifConfig};
-use policies::layers::Conv1d;
+use policies::models::encoder::ViTacT;
+use policies::models::jif::{Jif, JifConfig};
+use policies::models::tcl::{TclBatch, TclConfig, TclModel};
+use policies::models::unet::{ConditionalUnet1d, UnetConfig};
+use policies::nn::Conv1d;
 use policies::params::Params;
 use policies::rng::Rng;
-use policies::tcl::{TclBatch, TclConfig, TclModel};
-use policies::unet::{ConditionalUnet1d, UnetConfig};
 
 #[test]
 fn vitact_encoder_every_variable_learns_with_and_without_tactile() {

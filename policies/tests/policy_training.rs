@@ -5,15 +5,15 @@ mod common;
 use candle_core::{DType, Device, Tensor};
 use common::tiny_encoder;
 use policies::PolicyError;
-use policies::checkpoint;
-use policies::encoder::{CnnConfig, EncoderInput, Pooling, ViTacT};
+use policies::models::encoder::{CnnConfig, EncoderInput, Pooling, ViTacT};
+use policies::models::observation::{BaselineConfig, EncoderSetup, TactileNorm};
+use policies::models::policy::PolicyConfig;
 use policies::params::Params;
-use policies::policy::PolicyConfig;
-use policies::train::{
-    BaselineConfig, Demos, EncoderSetup, FrameSource, PolicyRunner, TactileNorm, TrainConfig, sample_window,
-    train_policy,
-};
-use policies::validation::ValidationConfig;
+use policies::runner::PolicyRunner;
+use policies::training::checkpoint;
+use policies::training::policy::sample_window;
+use policies::training::validation::ValidationConfig;
+use policies::training::{Demos, FrameSource, TrainConfig, train_policy};
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -87,7 +87,7 @@ fn config(encoder: EncoderSetup, frames: &dyn FrameSource) -> TrainConfig {
         encoder_weights: None,
         steps: 6,
         batch_size: 4,
-        optimizer: policies::optim::AdamWConfig { lr: 1e-3, ..Default::default() },
+        optimizer: policies::training::optim::AdamWConfig { lr: 1e-3, ..Default::default() },
         warmup_steps: 2,
         seed: 11,
         checkpoint_every: 2,
@@ -220,7 +220,7 @@ fn init_weights_load_into_every_view_cnn_and_unknown_names_are_refused() {
     // A vanishing learning rate, so that the loaded values are still there after one step.
     let cfg = TrainConfig {
         steps: 1,
-        optimizer: policies::optim::AdamWConfig { lr: 1e-20, ..Default::default() },
+        optimizer: policies::training::optim::AdamWConfig { lr: 1e-20, ..Default::default() },
         ..config(baseline(), &frames)
     };
     let out = tmp.path().join("init");
@@ -245,7 +245,7 @@ fn a_diverging_run_stops_with_an_error_and_keeps_the_last_good_checkpoint() {
     let cfg = TrainConfig {
         steps: 50,
         checkpoint_every: 1,
-        optimizer: policies::optim::AdamWConfig { lr: 1e30, max_grad_norm: None, ..Default::default() },
+        optimizer: policies::training::optim::AdamWConfig { lr: 1e30, max_grad_norm: None, ..Default::default() },
         ..config(baseline(), &frames)
     };
     let out = tmp.path().join("diverged");

@@ -5,10 +5,10 @@ mod common;
 use candle_core::Device;
 use common::{random_input, tiny_encoder};
 use policies::Result;
-use policies::encoder::EncoderInput;
-use policies::pretrain::{Method, PretrainConfig, PretrainData, load_encoder, pretrain};
+use policies::models::encoder::EncoderInput;
+use policies::models::tcl::TclBatch;
 use policies::rng::Rng;
-use policies::tcl::TclBatch;
+use policies::training::pretrain::{Method, PretrainConfig, PretrainData, load_encoder, pretrain};
 
 /// Random frames: enough to exercise the loop, deterministic from the RNG it is handed.
 struct Noise;
@@ -93,7 +93,8 @@ fn pretraining_writes_its_outputs_and_resumes_bit_for_bit() {
         assert_eq!(resumed_steps, vec![4, 5, 6]);
         assert_eq!(std::fs::read_to_string(again.join("losses.csv")).expect("log").lines().count(), 7);
         let tensors = |dir: &std::path::Path| {
-            let ckpt = policies::checkpoint::load(&dir.join("encoder.safetensors"), &Device::Cpu).expect("load");
+            let ckpt =
+                policies::training::checkpoint::load(&dir.join("encoder.safetensors"), &Device::Cpu).expect("load");
             ckpt.group("encoder")
                 .expect("group")
                 .iter()

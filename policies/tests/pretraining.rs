@@ -4,12 +4,12 @@ mod common;
 
 use candle_core::{Device, Tensor};
 use common::tiny_encoder;
-use policies::encoder::EncoderInput;
-use policies::jif::{Jif, JifConfig, Objective};
-use policies::optim::{AdamW, AdamWConfig};
+use policies::models::encoder::EncoderInput;
+use policies::models::jif::{Jif, JifConfig, Objective};
+use policies::models::tcl::{TclBatch, TclConfig, TclModel};
 use policies::params::Params;
 use policies::rng::Rng;
-use policies::tcl::{TclBatch, TclConfig, TclModel};
+use policies::training::optim::{AdamW, AdamWConfig};
 
 const SIZE: usize = 16;
 const LENGTH: usize = 24;

@@ -45,7 +45,7 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
         let log = std::fs::read_to_string(out.join("losses.csv")).expect("losses.csv");
         assert_eq!(log.lines().count(), 4, "{method}: header and three steps");
         let (config, _, params) =
-            policies::pretrain::load_encoder(&out.join("encoder.safetensors"), &candle_core::Device::Cpu)
+            policies::training::pretrain::load_encoder(&out.join("encoder.safetensors"), &candle_core::Device::Cpu)
                 .expect("encoder");
         assert!(config.tactile && params.count().expect("count") > 10_000, "{method}");
         // Pre-training probes its encoder on its own data, beside the references.

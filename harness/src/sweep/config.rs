@@ -1,6 +1,7 @@
 //! What a sweep runs: presets sized for CI, for this 2-core machine and for the paper, overridden
 //! field by field from a TOML file and validated before any work starts.
 
+use crate::choices::{JifObjective, ModelSize};
 use anyhow::{Result, bail};
 use clap::ValueEnum;
 use scenarios::{ActionTargets, Object, Task};
@@ -129,31 +130,6 @@ pub struct SweepConfig {
     pub gifs_per_cell: u64,
     /// Threads for demo generation and evaluation, and encoders or policies made at once.
     pub threads: usize,
-}
-
-/// Which reading of JIF's loss a sweep pre-trains with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum JifObjective {
-    Literal,
-    AntiCollapse,
-}
-
-impl JifObjective {
-    /// The name `harness pretrain --objective` takes.
-    pub fn arg(self) -> &'static str {
-        match self {
-            Self::Literal => "literal",
-            Self::AntiCollapse => "anti-collapse",
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ModelSize {
-    Small,
-    Paper,
 }
 
 impl SweepConfig {

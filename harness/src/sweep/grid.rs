@@ -1,10 +1,12 @@
 //! The sweep's grid: the evaluation cells and the artifacts (datasets, encoders, policies) they
 //! need, each named by a hash of everything that decides its content.
 
-use super::config::{JifObjective, Method, ModelSize, SweepConfig};
+use super::config::{Method, SweepConfig};
+use crate::choices::{EncoderChoice, JifObjective, ModelSize};
 use crate::train::Budget;
 use anyhow::{Context, Result};
 use datasets::Dataset;
+use policies::training::pretrain::Method as PretrainMethod;
 use scenarios::{DemoStyle, Object, Task};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
@@ -49,8 +51,7 @@ pub struct DemosKey {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EncoderKey {
-    /// `jif` or `tcl`.
-    pub method: String,
+    pub method: PretrainMethod,
     pub data: String,
     pub tactile: bool,
     pub steps: u64,
@@ -66,9 +67,8 @@ pub struct EncoderKey {
 pub struct PolicyKey {
     /// What the cells call it, for progress messages.
     pub label: String,
-    pub encoder: Option<String>,
-    /// The privileged-state oracle (no encoder, the object's pose in the state).
-    pub privileged_state: bool,
+    /// The encoder artifact's id when pre-trained.
+    pub encoder: EncoderChoice<String>,
     pub data: String,
     pub demos: usize,
     pub tactile: bool,
@@ -135,7 +135,10 @@ impl Artifact {
     pub fn label(&self) -> String {
         match self {
             Artifact::Demos(d) => format!("{} {} demos x{}", d.style, d.task, d.per_object),
-            Artifact::Encoder(e) => format!("{} encoder{}", e.method, if e.tactile { " + touch" } else { "" }),
+            Artifact::Encoder(e) => {
+                let method = if e.method == PretrainMethod::Jif { "jif" } else { "tcl" };
+                format!("{method} encoder{}", if e.tactile { " + touch" } else { "" })
+            }
             Artifact::Policy(p) => format!("policy {}", p.label),
         }
     }
@@ -154,7 +157,7 @@ impl Artifact {
         match self {
             Artifact::Demos(_) => vec![],
             Artifact::Encoder(e) => vec![&e.data],
-            Artifact::Policy(p) => p.encoder.iter().chain(std::iter::once(&p.data)).collect(),
+            Artifact::Policy(p) => p.encoder.pretrained().into_iter().chain(std::iter::once(&p.data)).collect(),
         }
     }
 }
@@ -228,9 +231,9 @@ impl Plan {
         let robot = |task| config.robot_demos_needed(task) + config.validation_demos;
         let robot_grasp = add(demos(DemoStyle::Teleop, Task::Grasp, vec![in_distribution], robot(Task::Grasp)));
         let robot_peg = add(demos(DemoStyle::Teleop, Task::Peg, vec![Object::Peg], robot(Task::Peg)));
-        let mut encoder = |method: &str, data: &String, tactile: bool| {
+        let mut encoder = |method: PretrainMethod, data: &String, tactile: bool| {
             add(Artifact::Encoder(EncoderKey {
-                method: method.to_owned(),
+                method,
                 data: data.clone(),
                 tactile,
                 steps: config.pretrain_steps,
@@ -239,20 +242,26 @@ impl Plan {
                 seed: config.seed,
                 model: config.model,
                 // TCL's encoder does not depend on it; one key for it either way.
-                objective: if method == "jif" { config.jif_objective } else { JifObjective::AntiCollapse },
+                objective: if method == PretrainMethod::Jif {
+                    config.jif_objective
+                } else {
+                    JifObjective::AntiCollapse
+                },
             }))
         };
         let mut encoders = BTreeMap::new();
         for cell in &cells {
             let human = if cell.task == Task::Peg { &human_peg } else { &human_grasp };
-            let id = match cell.method {
-                Method::Dp | Method::DpState => None,
-                Method::DpTcl => Some(encoder("tcl", human, cell.tactile)),
-                Method::DpJif => Some(encoder("jif", human, cell.tactile)),
+            let choice = match cell.method {
+                Method::Dp => EncoderChoice::None,
+                Method::DpState => EncoderChoice::State,
+                Method::DpTcl => EncoderChoice::Pretrained(encoder(PretrainMethod::Tcl, human, cell.tactile)),
+                Method::DpJif => EncoderChoice::Pretrained(encoder(PretrainMethod::Jif, human, cell.tactile)),
             };
-            encoders.insert(cell.clone(), id);
+            encoders.insert(cell.clone(), choice);
         }
-        let latent_encoder = config.methods.contains(&Method::DpJif).then(|| encoder("jif", &human_grasp, false));
+        let latent_encoder =
+            config.methods.contains(&Method::DpJif).then(|| encoder(PretrainMethod::Jif, &human_grasp, false));
         let mut policies = BTreeMap::new();
         for cell in &cells {
             let data = if cell.task == Task::Peg { &robot_peg } else { &robot_grasp };
@@ -260,7 +269,6 @@ impl Plan {
             let key = PolicyKey {
                 label: format!("{}{touch} {} x{}", cell.method.label(), cell.task, cell.demos),
                 encoder: encoders[cell].clone(),
-                privileged_state: cell.method.is_oracle(),
                 data: data.clone(),
                 demos: cell.demos,
                 tactile: cell.tactile,
@@ -291,7 +299,7 @@ impl Plan {
             let cell = in_table(method);
             match method {
                 Method::DpJif | Method::DpTcl => {
-                    if let Some(Some(id)) = encoders.get(&cell) {
+                    if let Some(EncoderChoice::Pretrained(id)) = encoders.get(&cell) {
                         probes.encoders.push((method.label().trim_start_matches("DP + ").to_owned(), id.clone()));
                     }
                 }

@@ -9,12 +9,14 @@ pub(crate) mod latents;
 pub(crate) mod plots;
 pub mod report;
 
+use crate::choices::EncoderChoice;
+use crate::demos::{DEFAULT_EPISODES_PER_FILE, DemosPlan};
 use crate::eval::{EvalPlan, Trial, evaluate};
-use crate::train::{Preset as ModelPreset, TrainPlan, train};
+use crate::pretrain::{DEFAULT_CHECKPOINT_EVERY, PretrainPlan};
+use crate::train::TrainPlan;
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use config::{ModelSize, Preset, SweepConfig};
-use datasets::Dataset;
+use config::{Preset, SweepConfig};
 use grid::{Artifact, Cell, Plan};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
@@ -76,10 +78,6 @@ fn bar(len: u64, stage: &str) -> ProgressBar {
     crate::progress::bar(len, stage, "elapsed")
 }
 
-fn path_arg(path: &Path) -> Result<&str> {
-    path.to_str().with_context(|| format!("{} is not UTF-8", path.display()))
-}
-
 /// Makes one cached artifact unless it is already complete.
 fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) -> Result<()> {
     let dir = artifact.dir(cache);
@@ -88,71 +86,50 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
     }
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     scenarios::write_atomically(&dir.join("key.json"), &serde_json::to_vec_pretty(&artifact.key_json())?)?;
-    let threads = config.threads.to_string();
     match artifact {
-        Artifact::Demos(d) => {
-            let objects = d.objects.iter().map(|o| o.name()).collect::<Vec<_>>().join(",");
-            crate::run([
-                "harness",
-                "demos",
-                "--style",
-                d.style.name(),
-                "--task",
-                d.task.name(),
-                "--objects",
-                &objects,
-                "--per-object",
-                &d.per_object.to_string(),
-                "--seed",
-                &d.seed.to_string(),
-                "--image-size",
-                &d.image_size.to_string(),
-                "--retry-share",
-                &d.retry_share.to_string(),
-                "--threads",
-                &threads,
-                "--out",
-                path_arg(&dir)?,
-            ])
-        }
+        Artifact::Demos(d) => crate::demos::make(&DemosPlan {
+            style: d.style,
+            task: d.task,
+            objects: d.objects.clone(),
+            per_object: d.per_object,
+            seed: d.seed,
+            image_size: d.image_size,
+            retry_share: d.retry_share,
+            episodes_per_file: DEFAULT_EPISODES_PER_FILE,
+            threads: Some(config.threads),
+            out: dir,
+        }),
         Artifact::Encoder(e) => {
-            let data = plan.artifact(&e.data)?.dir(cache);
-            let mut args = vec![
-                "harness".to_owned(),
-                "pretrain".into(),
-                "--method".into(),
-                e.method.clone(),
-                "--data".into(),
-                path_arg(&data)?.into(),
-                "--steps".into(),
-                e.steps.to_string(),
-                "--batch".into(),
-                e.batch.to_string(),
-                "--lr".into(),
-                e.lr.to_string(),
-                "--seed".into(),
-                e.seed.to_string(),
-                "--preset".into(),
-                if e.model == ModelSize::Paper { "paper".into() } else { "small".into() },
-                "--objective".into(),
-                e.objective.arg().into(),
-                "--out".into(),
-                path_arg(&dir)?.into(),
-            ];
-            if !e.tactile {
-                args.push("--no-tactile".into());
-            }
-            crate::run(args)
+            let objective = e.objective.objective();
+            crate::pretrain::make(&PretrainPlan {
+                method: e.method,
+                data: plan.artifact(&e.data)?.dir(cache),
+                model: e.model,
+                tactile: e.tactile,
+                steps: e.steps,
+                batch: e.batch,
+                lr: e.lr,
+                seed: e.seed,
+                checkpoint_every: DEFAULT_CHECKPOINT_EVERY,
+                objective,
+                beta: None,
+                lambda: None,
+                out: dir,
+            })
         }
         Artifact::Policy(p) => {
-            let data = Dataset::open(&plan.artifact(&p.data)?.dir(cache))?;
-            let encoder = p.encoder.as_ref().map(|e| plan.artifact(e).map(|a| a.dir(cache))).transpose()?;
+            let encoder = match &p.encoder {
+                EncoderChoice::Pretrained(id) => EncoderChoice::Pretrained(plan.artifact(id)?.dir(cache)),
+                EncoderChoice::None => EncoderChoice::None,
+                EncoderChoice::State => EncoderChoice::State,
+            };
             let train_plan = TrainPlan {
+                data: plan.artifact(&p.data)?.dir(cache),
+                demos: p.demos,
                 encoder,
-                privileged_state: p.privileged_state,
                 fine_tune: false,
                 init_weights: None,
-                preset: if p.model == ModelSize::Paper { ModelPreset::Paper } else { ModelPreset::Small },
+                model: p.model,
                 tactile: p.tactile,
                 action_targets: p.action_targets,
                 budget: p.budget,
@@ -162,10 +139,9 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 lr: p.lr,
                 seed: p.seed,
                 checkpoints: 4,
+                out: dir,
             };
-            // `harness demos` and `pretrain`, run above as commands, lock their folders themselves.
-            let _lock = scenarios::FolderLock::acquire(&dir)?;
-            train(&train_plan, &data, p.demos, &dir, &format!("train {}", p.label)).map(|_| ())
+            crate::train::make(&train_plan, &format!("train {}", p.label)).map(|_| ())
         }
     }
 }

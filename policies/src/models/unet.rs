@@ -1,7 +1,7 @@
 //! The 1D conditional U-Net of Diffusion Policy (Chi et al.): residual Conv1d blocks over the
 //! action horizon, FiLM-conditioned on the diffusion step and the observation features.
 
-use crate::layers::{Conv1d, GroupNorm, Linear, groups_for, linear, mish};
+use crate::nn::{Conv1d, GroupNorm, Linear, groups_for, linear, mish};
 use crate::{PolicyError, Result};
 use candle_core::{D, Module, Tensor};
 use candle_nn::VarBuilder;

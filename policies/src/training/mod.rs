@@ -1,8 +1,17 @@
-//! Pieces shared by the pre-training and policy-training loops: the per-step loss log, which a
-//! resumed run truncates to its checkpoint, and the output folder.
+//! Training: encoder pre-training ([`pretrain`]) and policy training ([`policy`]), the optimiser,
+//! checkpoints and validation; here, what the loops share: the per-step loss log, which a resumed
+//! run truncates to its checkpoint, the output folder and the bounds of a schedule.
 
-use crate::checkpoint::write_atomically;
+pub mod checkpoint;
+pub mod optim;
+pub mod policy;
+pub mod pretrain;
+pub mod validation;
+
+pub use policy::{Demos, FrameSource, TrainConfig, TrainRow, TrainSummary, train_policy};
+
 use crate::{PolicyError, Result};
+use checkpoint::write_atomically;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use std::path::{Path, PathBuf};

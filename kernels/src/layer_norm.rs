@@ -3,42 +3,22 @@
 //! per-op cost and its strided reductions (the broadcast scale's and shift's gradients) are the
 //! whole of it: 0.15 ms backward for a [16, 5, 64] tensor, nine of them in a JIF step.
 
-use crate::kernels::{contiguous_inputs, mean_and_rstd, norm_gradients};
-use candle_core::{CpuStorage, CustomOp3, Layout, Module, Result, Shape, Tensor};
-use candle_nn::VarBuilder;
+use crate::slices::{contiguous_inputs, mean_and_rstd, norm_gradients};
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use std::sync::OnceLock;
 
-/// Layer normalisation over the last dimension with a per-feature scale and shift (`weight`,
-/// `bias`, initialised to one and zero).
-#[derive(Debug, Clone)]
-pub struct LayerNorm {
-    weight: Tensor,
-    bias: Tensor,
-    eps: f32,
-}
-
-impl LayerNorm {
-    pub fn new(dim: usize, vb: VarBuilder) -> Result<Self> {
-        Ok(Self {
-            weight: vb.get_with_hints(dim, "weight", candle_nn::Init::Const(1.0))?,
-            bias: vb.get_with_hints(dim, "bias", candle_nn::Init::Const(0.0))?,
-            eps: 1e-5,
-        })
+/// Layer normalisation of `xs` over its last dimension, with a per-feature scale `weight` and
+/// shift `bias`.
+pub fn layer_norm(xs: &Tensor, weight: &Tensor, bias: &Tensor, eps: f32) -> Result<Tensor> {
+    let features = weight.elem_count();
+    if xs.dims().last() != Some(&features) || features == 0 || weight.rank() != 1 || bias.dims() != weight.dims() {
+        candle_core::bail!("LayerNorm over {features} features applied to {:?}", xs.dims());
     }
-}
-
-impl Module for LayerNorm {
-    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        let features = self.weight.dim(0)?;
-        if xs.dims().last() != Some(&features) || features == 0 {
-            candle_core::bail!("LayerNorm over {features} features applied to {:?}", xs.dims());
-        }
-        if xs.dtype() != candle_core::DType::F32 {
-            candle_core::bail!("LayerNorm is implemented for f32 tensors, got {:?}", xs.dtype());
-        }
-        let op = LayerNormOp { eps: self.eps, statistics: OnceLock::new() };
-        xs.contiguous()?.apply_op3(&self.weight, &self.bias, op)
+    if xs.dtype() != candle_core::DType::F32 {
+        candle_core::bail!("LayerNorm is implemented for f32 tensors, got {:?}", xs.dtype());
     }
+    let op = LayerNormOp { eps, statistics: OnceLock::new() };
+    xs.contiguous()?.apply_op3(weight, bias, op)
 }
 
 struct LayerNormOp {
@@ -162,8 +142,7 @@ mod tests {
                 .expect("var");
             let weight = Var::from_tensor(&Tensor::randn(1f32, 0.5, features, &dev).expect("w")).expect("var");
             let bias = Var::from_tensor(&Tensor::randn(0f32, 0.5, features, &dev).expect("b")).expect("var");
-            let ours = LayerNorm { weight: weight.as_tensor().clone(), bias: bias.as_tensor().clone(), eps: 1e-5 };
-            let a = ours.forward(x.as_tensor()).expect("ours");
+            let a = layer_norm(x.as_tensor(), weight.as_tensor(), bias.as_tensor(), 1e-5).expect("ours");
             let b = composed(x.as_tensor(), weight.as_tensor(), bias.as_tensor());
             assert!(max_diff(&a, &b) < 1e-5, "forward, {dims:?}");
             let probe = Tensor::randn(0f32, 1.0, a.dims(), &dev).expect("probe");
@@ -178,10 +157,8 @@ mod tests {
 
     #[test]
     fn refuses_inputs_of_another_width() {
-        let vb = candle_nn::VarBuilder::zeros(DType::F32, &Device::Cpu);
-        let norm = LayerNorm::new(8, vb).expect("norm");
-        let wrong = Tensor::zeros((2, 6), DType::F32, &Device::Cpu).expect("x");
-        let err = norm.forward(&wrong).expect_err("6 features for 8");
+        let zeros = |dims: &[usize]| Tensor::zeros(dims, DType::F32, &Device::Cpu).expect("zeros");
+        let err = layer_norm(&zeros(&[2, 6]), &zeros(&[8]), &zeros(&[8]), 1e-5).expect_err("6 features for 8");
         assert!(err.to_string().contains("8 features"), "{err}");
     }
 }

@@ -3,50 +3,25 @@
 //! and as many again backward), and every convolution of the encoder and the U-Net is followed by
 //! one: fused, each direction is two passes.
 
-use crate::kernels::{LANES, contiguous_inputs, map_chunks, mean_and_rstd, norm_gradients, relu_gradient};
-use candle_core::{CpuStorage, CustomOp3, Layout, Module, Result, Shape, Tensor};
-use candle_nn::VarBuilder;
+use crate::slices::{LANES, contiguous_inputs, map_chunks, mean_and_rstd, norm_gradients, relu_gradient};
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use std::sync::OnceLock;
 
-/// GroupNorm over [B, C, ...] with a per-channel scale and shift, candle_nn's parameter names
-/// (`weight`, `bias`) and initialisation; [`GroupNorm::with_relu`] adds a fused ReLU.
-#[derive(Debug, Clone)]
-pub struct GroupNorm {
-    weight: Tensor,
-    bias: Tensor,
-    groups: usize,
-    eps: f32,
-    relu: bool,
-}
-
-impl GroupNorm {
-    pub fn new(groups: usize, channels: usize, eps: f32, vb: VarBuilder) -> Result<Self> {
-        if groups == 0 || !channels.is_multiple_of(groups) {
-            candle_core::bail!("GroupNorm: {channels} channels do not split into {groups} groups");
-        }
-        let weight = vb.get_with_hints(channels, "weight", candle_nn::Init::Const(1.0))?;
-        let bias = vb.get_with_hints(channels, "bias", candle_nn::Init::Const(0.0))?;
-        Ok(Self { weight, bias, groups, eps, relu: false })
+/// Group normalisation of `xs` [B, C, ...] over `groups` groups of channels, with a per-channel
+/// scale `weight` [C] and shift `bias` [C], followed by a ReLU in the same pass when `relu`.
+pub fn group_norm(xs: &Tensor, weight: &Tensor, bias: &Tensor, groups: usize, eps: f32, relu: bool) -> Result<Tensor> {
+    let channels = xs.dims().get(1).copied().unwrap_or(0);
+    if groups == 0 || !channels.is_multiple_of(groups) {
+        candle_core::bail!("GroupNorm: {channels} channels do not split into {groups} groups");
     }
-
-    /// The same norm followed by a ReLU, in the same pass.
-    pub fn with_relu(self) -> Self {
-        Self { relu: true, ..self }
+    if xs.rank() < 2 || weight.dims() != [channels] || bias.dims() != [channels] {
+        candle_core::bail!("GroupNorm of {:?} channels applied to {:?}", weight.dims(), xs.dims());
     }
-}
-
-impl Module for GroupNorm {
-    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        let channels = xs.dims().get(1).copied().unwrap_or(0);
-        if xs.rank() < 2 || channels != self.weight.dim(0)? {
-            candle_core::bail!("GroupNorm of {} channels applied to {:?}", self.weight.dim(0)?, xs.dims());
-        }
-        if xs.dtype() != candle_core::DType::F32 {
-            candle_core::bail!("GroupNorm is implemented for f32 tensors, got {:?}", xs.dtype());
-        }
-        let op = GroupNormOp { groups: self.groups, eps: self.eps, relu: self.relu, statistics: OnceLock::new() };
-        xs.contiguous()?.apply_op3(&self.weight, &self.bias, op)
+    if xs.dtype() != candle_core::DType::F32 {
+        candle_core::bail!("GroupNorm is implemented for f32 tensors, got {:?}", xs.dtype());
     }
+    let op = GroupNormOp { groups, eps, relu, statistics: OnceLock::new() };
+    xs.contiguous()?.apply_op3(weight, bias, op)
 }
 
 /// The geometry of a [B, C, S...] tensor split into groups of channels.
@@ -266,14 +241,9 @@ mod tests {
                 let x =
                     Var::from_tensor(&(Tensor::randn(0f32, 2.0, dims.as_slice(), &dev).expect("x") + 0.5).expect("x"))
                         .expect("var");
-                let varmap = candle_nn::VarMap::new();
-                let vb = candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &dev);
-                let ours = GroupNorm::new(groups, channels, 1e-5, vb.pp("ours")).expect("ours");
-                let ours = if relu { ours.with_relu() } else { ours };
                 // Shared, non-trivial scale and shift for both.
                 let scale = Var::from_tensor(&Tensor::randn(1f32, 0.5, channels, &dev).expect("w")).expect("var");
                 let shift = Var::from_tensor(&Tensor::randn(0f32, 0.5, channels, &dev).expect("b")).expect("var");
-                let ours = GroupNorm { weight: scale.as_tensor().clone(), bias: shift.as_tensor().clone(), ..ours };
                 let theirs = candle_nn::GroupNorm::new(
                     scale.as_tensor().clone(),
                     shift.as_tensor().clone(),
@@ -282,8 +252,9 @@ mod tests {
                     1e-5,
                 )
                 .expect("theirs");
-                let a = ours.forward(x.as_tensor()).expect("forward");
-                let b = theirs.forward(x.as_tensor()).expect("forward");
+                let a = group_norm(x.as_tensor(), scale.as_tensor(), shift.as_tensor(), groups, 1e-5, relu)
+                    .expect("forward");
+                let b = candle_core::Module::forward(&theirs, x.as_tensor()).expect("forward");
                 let b = if relu { b.relu().expect("relu") } else { b };
                 let case = format!("{dims:?} groups {groups} relu {relu}");
                 assert!(max_diff(&a, &b) < 1e-4, "forward, {case}");
@@ -303,12 +274,12 @@ mod tests {
         let dev = Device::Cpu;
         // Large enough for the parallel paths (see `kernels`).
         let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (8, 16, 32, 32), &dev).expect("x")).expect("var");
-        let norm = GroupNorm::new(4, 16, 1e-5, candle_nn::VarBuilder::zeros(DType::F32, &dev)).expect("norm");
-        let norm = GroupNorm { weight: Tensor::randn(1f32, 0.5, 16, &dev).expect("w"), ..norm.with_relu() };
+        let weight = Tensor::randn(1f32, 0.5, 16, &dev).expect("w");
+        let bias = Tensor::zeros(16, DType::F32, &dev).expect("b");
         let run = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
             pool.install(|| {
-                let y = norm.forward(x.as_tensor()).expect("y");
+                let y = group_norm(x.as_tensor(), &weight, &bias, 4, 1e-5, true).expect("y");
                 let grads = y.sqr().and_then(|s| s.sum_all()?.backward()).expect("bwd");
                 [y, grads.get(&x).expect("gx").clone()]
                     .map(|t| t.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("values"))
@@ -319,10 +290,10 @@ mod tests {
 
     #[test]
     fn refuses_channels_that_do_not_split_into_groups_and_mismatched_inputs() {
-        let vb = candle_nn::VarBuilder::zeros(DType::F32, &Device::Cpu);
-        assert!(GroupNorm::new(3, 8, 1e-5, vb.clone()).is_err());
-        let norm = GroupNorm::new(2, 8, 1e-5, vb).expect("norm");
-        let wrong = Tensor::zeros((2, 6, 4), DType::F32, &Device::Cpu).expect("x");
-        assert!(norm.forward(&wrong).is_err());
+        let zeros = |dims: &[usize]| Tensor::zeros(dims, DType::F32, &Device::Cpu).expect("zeros");
+        let (weight, bias) = (zeros(&[8]), zeros(&[8]));
+        let err = group_norm(&zeros(&[2, 8, 4]), &weight, &bias, 3, 1e-5, false).expect_err("8 into 3");
+        assert!(err.to_string().contains("8 channels do not split into 3 groups"), "{err}");
+        assert!(group_norm(&zeros(&[2, 6, 4]), &weight, &bias, 2, 1e-5, false).is_err(), "6 channels for 8");
     }
 }

@@ -1,9 +1,9 @@
-//! Building blocks, each a plain struct built from a `VarBuilder` with one `forward`. Everything
-//! here is differentiable: candle's fused `LayerNorm`/`softmax_last_dim` paths drop gradients
-//! silently, so this module uses explicit ops, or custom ops with their own backward, instead.
+//! Activations as fused ops with their own backward: Mish, GELU, the softmax over the last
+//! dimension, and the ReLU that ends a residual block. candle's fused `softmax_last_dim` path
+//! drops gradients silently, so these carry their own.
 
-use candle_core::{Module, Result, Tensor};
-use candle_nn::VarBuilder;
+use crate::slices::{contiguous_inputs, map_zip};
+use candle_core::{Result, Tensor};
 
 /// Mish, x * tanh(softplus(x)), as in Diffusion Policy's U-Net: one fused op (with its own
 /// backward) instead of nine elementwise ones, since the U-Net applies it after every convolution.
@@ -55,10 +55,10 @@ impl candle_core::CustomOp1 for Mish {
         storage: &candle_core::CpuStorage,
         layout: &candle_core::Layout,
     ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        let input = crate::kernels::contiguous_f32(storage, layout, self.name())?;
+        let input = crate::slices::contiguous_f32(storage, layout, self.name())?;
         let values = match self {
-            Mish::Value => crate::kernels::map_values(input, mish_value),
-            Mish::Slope => crate::kernels::map_values(input, mish_slope),
+            Mish::Value => crate::slices::map_values(input, mish_value),
+            Mish::Slope => crate::slices::map_values(input, mish_slope),
         };
         Ok((candle_core::CpuStorage::F32(values), layout.shape().clone()))
     }
@@ -134,8 +134,8 @@ impl candle_core::CustomOp1 for Gelu {
         storage: &candle_core::CpuStorage,
         layout: &candle_core::Layout,
     ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        let input = crate::kernels::contiguous_f32(storage, layout, "gelu")?;
-        Ok((candle_core::CpuStorage::F32(crate::kernels::map_values(input, gelu_value)), layout.shape().clone()))
+        let input = crate::slices::contiguous_f32(storage, layout, "gelu")?;
+        Ok((candle_core::CpuStorage::F32(crate::slices::map_values(input, gelu_value)), layout.shape().clone()))
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
@@ -158,8 +158,8 @@ impl candle_core::CustomOp2 for GeluGrad {
         xs: &candle_core::CpuStorage,
         xl: &candle_core::Layout,
     ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        let [g, x] = crate::kernels::contiguous_inputs([(gs, gl), (xs, xl)], "gelu")?;
-        let values = crate::kernels::map_zip([g, x], |[g, x]| g * gelu_slope(x));
+        let [g, x] = crate::slices::contiguous_inputs([(gs, gl), (xs, xl)], "gelu")?;
+        let values = crate::slices::map_zip([g, x], |[g, x]| g * gelu_slope(x));
         Ok((candle_core::CpuStorage::F32(values), gl.shape().clone()))
     }
 }
@@ -199,7 +199,7 @@ impl candle_core::CustomOp1 for Softmax {
         storage: &candle_core::CpuStorage,
         layout: &candle_core::Layout,
     ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        let x = crate::kernels::contiguous_f32(storage, layout, "softmax")?;
+        let x = crate::slices::contiguous_f32(storage, layout, "softmax")?;
         let width = layout.dims().last().copied().unwrap_or(1).max(1);
         let mut y = x.to_vec();
         y.chunks_exact_mut(width).for_each(softmax_in_place);
@@ -226,7 +226,7 @@ impl candle_core::CustomOp2 for SoftmaxGrad {
         gs: &candle_core::CpuStorage,
         gl: &candle_core::Layout,
     ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        let [y, g] = crate::kernels::contiguous_inputs([(ys, yl), (gs, gl)], "softmax")?;
+        let [y, g] = crate::slices::contiguous_inputs([(ys, yl), (gs, gl)], "softmax")?;
         let width = yl.dims().last().copied().unwrap_or(1).max(1);
         let mut dx = Vec::with_capacity(y.len());
         for (y, g) in y.chunks_exact(width).zip(g.chunks_exact(width)) {
@@ -237,103 +237,9 @@ impl candle_core::CustomOp2 for SoftmaxGrad {
     }
 }
 
-/// Two linear layers with a GELU between.
-#[derive(Debug, Clone)]
-pub struct Mlp {
-    fc1: Linear,
-    fc2: Linear,
-}
-
-impl Mlp {
-    pub fn new(input: usize, hidden: usize, output: usize, vb: VarBuilder) -> Result<Self> {
-        Ok(Self { fc1: linear(input, hidden, vb.pp("fc1"))?, fc2: linear(hidden, output, vb.pp("fc2"))? })
-    }
-}
-
-impl Module for Mlp {
-    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        self.fc2.forward(&gelu(&self.fc1.forward(xs)?)?)
-    }
-}
-
-/// A transformer decoder layer: self-attention among the queries, cross-attention to the context
-/// tokens, then an MLP, each pre-normalised and residual.
-#[derive(Debug, Clone)]
-pub struct DecoderLayer {
-    norm_self: LayerNorm,
-    self_attn: Attention,
-    norm_cross: LayerNorm,
-    norm_context: LayerNorm,
-    cross_attn: Attention,
-    norm_mlp: LayerNorm,
-    mlp: Mlp,
-}
-
-impl DecoderLayer {
-    pub fn new(dim: usize, heads: usize, vb: VarBuilder) -> Result<Self> {
-        Ok(Self {
-            norm_self: LayerNorm::new(dim, vb.pp("norm_self"))?,
-            self_attn: Attention::new(dim, heads, vb.pp("self_attn"))?,
-            norm_cross: LayerNorm::new(dim, vb.pp("norm_cross"))?,
-            norm_context: LayerNorm::new(dim, vb.pp("norm_context"))?,
-            cross_attn: Attention::new(dim, heads, vb.pp("cross_attn"))?,
-            norm_mlp: LayerNorm::new(dim, vb.pp("norm_mlp"))?,
-            mlp: Mlp::new(dim, 4 * dim, dim, vb.pp("mlp"))?,
-        })
-    }
-
-    pub fn forward(&self, queries: &Tensor, context: &Tensor) -> Result<Tensor> {
-        let q = self.norm_self.forward(queries)?;
-        let x = (queries + self.self_attn.forward(&q, &q)?)?;
-        let context = self.norm_context.forward(context)?;
-        let x = (&x + self.cross_attn.forward(&self.norm_cross.forward(&x)?, &context)?)?;
-        &x + self.mlp.forward(&self.norm_mlp.forward(&x)?)?
-    }
-}
-
-/// Number of GroupNorm groups for `channels`: 8 where it divides, as in Diffusion Policy.
-pub fn groups_for(channels: usize) -> usize {
-    [8, 4, 2, 1].into_iter().find(|g| channels.is_multiple_of(*g)).unwrap_or(1)
-}
-
-/// A ResNet basic block: conv3x3(stride) - GN - ReLU - conv3x3 - GN, plus a projected skip.
-#[derive(Debug, Clone)]
-pub struct ResidualBlock2d {
-    conv1: Conv2d,
-    norm1: GroupNorm,
-    conv2: Conv2d,
-    norm2: GroupNorm,
-    skip: Option<Conv2d>,
-}
-
-impl ResidualBlock2d {
-    pub fn new(input: usize, output: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
-        let conv = |i, o, s, vb| Conv2d::new(i, o, 3, s, 1, vb);
-        let skip = if stride != 1 || input != output {
-            Some(Conv2d::new(input, output, 1, stride, 0, vb.pp("skip"))?)
-        } else {
-            None
-        };
-        Ok(Self {
-            conv1: conv(input, output, stride, vb.pp("conv1"))?,
-            norm1: GroupNorm::new(groups_for(output), output, 1e-5, vb.pp("norm1"))?.with_relu(),
-            conv2: conv(output, output, 1, vb.pp("conv2"))?,
-            norm2: GroupNorm::new(groups_for(output), output, 1e-5, vb.pp("norm2"))?,
-            skip,
-        })
-    }
-}
-
-impl Module for ResidualBlock2d {
-    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        let h = self.norm1.forward(&self.conv1.forward(xs)?)?;
-        let h = self.norm2.forward(&self.conv2.forward(&h)?)?;
-        let skip = match &self.skip {
-            Some(conv) => conv.forward(xs)?,
-            None => xs.clone(),
-        };
-        h.apply_op2(&skip, ResidualRelu)
-    }
+/// relu(h + skip) as one op (see [`ResidualRelu`]).
+pub fn residual_relu(h: &Tensor, skip: &Tensor) -> Result<Tensor> {
+    h.apply_op2(skip, ResidualRelu)
 }
 
 /// relu(h + skip), the end of a residual block, as one op: candle's add and relu would be two
@@ -356,8 +262,8 @@ impl candle_core::CustomOp2 for ResidualRelu {
         if hl.shape() != sl.shape() {
             candle_core::bail!("residual-relu of {:?} and {:?}", hl.shape(), sl.shape())
         }
-        let [h, skip] = crate::kernels::contiguous_inputs([(hs, hl), (ss, sl)], "residual-relu")?;
-        let values = crate::kernels::map_zip([h, skip], |[h, s]| (h + s).max(0.0));
+        let [h, skip] = contiguous_inputs([(hs, hl), (ss, sl)], "residual-relu")?;
+        let values = map_zip([h, skip], |[h, s]| (h + s).max(0.0));
         Ok((candle_core::CpuStorage::F32(values), hl.shape().clone()))
     }
 
@@ -384,18 +290,12 @@ impl candle_core::CustomOp3 for ResidualReluGrad {
         ss: &candle_core::CpuStorage,
         sl: &candle_core::Layout,
     ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        let [g, h, skip] = crate::kernels::contiguous_inputs([(gs, gl), (hs, hl), (ss, sl)], "residual-relu")?;
+        let [g, h, skip] = contiguous_inputs([(gs, gl), (hs, hl), (ss, sl)], "residual-relu")?;
         // `>=` as candle's relu: a NaN sum passes no gradient.
-        let masked = crate::kernels::map_zip([g, h, skip], |[g, h, s]| if h + s >= 0.0 { g } else { 0.0 });
+        let masked = map_zip([g, h, skip], |[g, h, s]| if h + s >= 0.0 { g } else { 0.0 });
         Ok((candle_core::CpuStorage::F32(masked), gl.shape().clone()))
     }
 }
-
-pub use crate::attention::Attention;
-pub use crate::conv::{Conv1d, Conv2d, conv1d_same};
-pub use crate::group_norm::GroupNorm;
-pub use crate::layer_norm::LayerNorm;
-pub use crate::linear::{Linear, linear, linear_no_bias};
 
 #[cfg(test)]
 mod tests {

@@ -1,46 +1,13 @@
-//! Multi-head attention, its core (scores, softmax, weighted values) as one op each way. Written
+//! The core of multi-head attention (scores, softmax, weighted values) as one op each way. Written
 //! with candle's ops the core is about sixteen nodes (the heads split out by reshapes, transposes
 //! and copies, two batched products, a scale, the softmax, the heads merged back), and at the
 //! encoder's sizes (two queries, up to five tokens, 16 features a head) each node's bookkeeping
 //! costs more than its arithmetic. Here the heads are read in place from the projections.
 
-use crate::kernels::contiguous_inputs;
-use crate::layers::softmax_in_place;
-use crate::linear::{Linear, linear, linear_no_bias};
-use candle_core::{CpuStorage, CustomOp3, Layout, Module, Result, Shape, Tensor};
-use candle_nn::VarBuilder;
+use crate::activation::softmax_in_place;
+use crate::slices::contiguous_inputs;
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use std::sync::OnceLock;
-
-/// Multi-head attention of `queries` [B, Q, dim] over `keys` [B, K, dim].
-#[derive(Debug, Clone)]
-pub struct Attention {
-    q: Linear,
-    k: Linear,
-    v: Linear,
-    out: Linear,
-    heads: usize,
-}
-
-impl Attention {
-    pub fn new(dim: usize, heads: usize, vb: VarBuilder) -> Result<Self> {
-        if heads == 0 || !dim.is_multiple_of(heads) {
-            candle_core::bail!("attention width {dim} is not divisible into {heads} heads")
-        }
-        Ok(Self {
-            q: linear(dim, dim, vb.pp("q"))?,
-            // No key bias: softmax is invariant to it, so it could never learn.
-            k: linear_no_bias(dim, dim, vb.pp("k"))?,
-            v: linear(dim, dim, vb.pp("v"))?,
-            out: linear(dim, dim, vb.pp("out"))?,
-            heads,
-        })
-    }
-
-    pub fn forward(&self, queries: &Tensor, keys: &Tensor) -> Result<Tensor> {
-        let (q, k, v) = (self.q.forward(queries)?, self.k.forward(keys)?, self.v.forward(keys)?);
-        self.out.forward(&attend(&q, &k, &v, self.heads)?)
-    }
-}
 
 /// softmax(q k^T / sqrt(d)) v for each head: `q` [B, Q, dim], `k` and `v` [B, K, dim], head h being
 /// features h * d .. (h + 1) * d of each token (d = dim / heads); the result [B, Q, dim] in the
@@ -215,7 +182,7 @@ impl candle_core::CustomOp2 for AttendGrad<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::layers::softmax_last_dim;
+    use crate::activation::softmax_last_dim;
     use candle_core::{Device, Var};
 
     /// The same attention from candle's ops: heads split out, two batched products, a softmax.

@@ -1,13 +1,13 @@
 //! Encoder pre-training on action-free demonstrations (JIF or TCL): the training loop, with
 //! checkpoints that resume bit for bit, a per-step loss log, and the trained encoder saved.
 
-use crate::checkpoint::{self, TrainingState};
-use crate::encoder::{EncoderConfig, EncoderInput, ViTacT};
-use crate::jif::{Jif, JifConfig};
-use crate::optim::{AdamW, AdamWConfig, cosine_lr};
+use crate::models::encoder::{EncoderConfig, EncoderInput, ViTacT};
+use crate::models::jif::{Jif, JifConfig};
+use crate::models::tcl::{TclBatch, TclConfig, TclModel};
 use crate::params::Params;
 use crate::rng::Rng;
-use crate::tcl::{TclBatch, TclConfig, TclModel};
+use crate::training::checkpoint::{self, TrainingState};
+use crate::training::optim::{AdamW, AdamWConfig, cosine_lr};
 use crate::training::{self, LossLog};
 use crate::{PolicyError, Result};
 use candle_core::Device;

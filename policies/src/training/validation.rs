@@ -2,7 +2,7 @@
 //! episodes (never trained on) scored every few hundred steps with the EMA weights, and a plateau
 //! of their open-loop action error.
 
-use crate::policy::{DiffusionPolicy, Normalizer};
+use crate::models::policy::{DiffusionPolicy, Normalizer};
 use crate::rng::Rng;
 use crate::{PolicyError, Result};
 use candle_core::Tensor;

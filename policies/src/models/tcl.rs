@@ -3,8 +3,8 @@
 //! closer (negative L2 distance) to o_j than to o_k or to the other demonstration's frame.
 
 use crate::Result;
-use crate::encoder::{EncoderConfig, EncoderInput, ViTacT};
-use crate::losses::info_nce_neg_l2;
+use crate::models::encoder::{EncoderConfig, EncoderInput, ViTacT};
+use crate::models::losses::info_nce_neg_l2;
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 

@@ -14,9 +14,9 @@
 //! placement of the regulariser on the encoder's own outputs, cosine on batch-centred vectors
 //! (a frame must be told from the batch's mean to score) and VICReg's variance floor.
 
-use crate::encoder::{EncoderConfig, EncoderInput, ViTacT};
-use crate::layers::Mlp;
-use crate::losses::{batch_centred, cosine_term, covariance_regulariser, kl_standard_normal, variance_floor};
+use crate::models::encoder::{EncoderConfig, EncoderInput, ViTacT};
+use crate::models::losses::{batch_centred, cosine_term, covariance_regulariser, kl_standard_normal, variance_floor};
+use crate::nn::Mlp;
 use crate::params::Params;
 use crate::rng::Rng;
 use crate::{PolicyError, Result};

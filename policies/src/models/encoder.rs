@@ -2,9 +2,9 @@
 //! per finger from 1D convolutions over its taxels, fused by a transformer decoder whose learned
 //! query tokens attend to the view and tactile tokens; the queries become the latent state x_t.
 
-use crate::group_norm::GroupNorm;
-use crate::layers::{Conv2d, DecoderLayer, LayerNorm, Linear, ResidualBlock2d, conv1d_same, groups_for, linear};
-use crate::linear::add_bias;
+use crate::nn::GroupNorm;
+use crate::nn::add_bias;
+use crate::nn::{Conv2d, DecoderLayer, LayerNorm, Linear, ResidualBlock2d, conv1d_same, groups_for, linear};
 use crate::{PolicyError, Result};
 use candle_core::{D, DType, Module, Tensor};
 use candle_nn::VarBuilder;
@@ -86,7 +86,7 @@ pub fn spatial_softmax(maps: &Tensor) -> Result<Tensor> {
     let (xs, ys) = (grid(w)?, grid(h)?);
     let position: Vec<f32> = (0..h * w).flat_map(|i| [xs[i % w], ys[i / w]]).collect();
     let position = Tensor::from_vec(position, (h * w, 2), maps.device())?;
-    let weights = crate::layers::softmax_last_dim(&maps.reshape((b * c, h * w))?)?;
+    let weights = crate::nn::softmax_last_dim(&maps.reshape((b * c, h * w))?)?;
     Ok(weights.matmul(&position)?.reshape((b, 2 * c))?)
 }
 
@@ -232,8 +232,8 @@ pub struct EncoderInput {
 
 #[derive(Debug, Clone)]
 pub struct TactileEncoder {
-    conv1: crate::layers::Conv1d,
-    conv2: crate::layers::Conv1d,
+    conv1: crate::nn::Conv1d,
+    conv2: crate::nn::Conv1d,
     proj: Linear,
 }
 

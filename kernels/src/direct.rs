@@ -7,7 +7,7 @@
 //! padding above and below are skipped. Where it does not apply (other geometries, output channels
 //! not a multiple of its block, a CPU without AVX-512) the caller takes the patch-matrix product.
 
-use crate::kernels::for_each_chunk;
+use crate::slices::for_each_chunk;
 use pulp::{Simd, WithSimd};
 
 /// The shape of a convolution over a batch.

@@ -4,10 +4,10 @@
 //! proprioception are normalised to [-1, 1] from dataset statistics. An EMA of the weights is kept
 //! and used for sampling, as in Diffusion Policy.
 
-use crate::diffusion::{NoiseSchedule, ScheduleConfig};
+use crate::models::diffusion::{NoiseSchedule, ScheduleConfig};
+use crate::models::unet::{ConditionalUnet1d, UnetConfig};
 use crate::params::Params;
 use crate::rng::Rng;
-use crate::unet::{ConditionalUnet1d, UnetConfig};
 use crate::{PolicyError, Result};
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
