@@ -68,16 +68,25 @@ pub const MAX_PER_OBJECT: usize = 1_000_000;
 /// The share of demonstrations with a missed first grasp that `harness demos` and the sweep make.
 pub const DEFAULT_RETRY_SHARE: f64 = 0.25;
 
-/// What `harness demos` makes: validated once, run by [`make`]. The sweep builds one per dataset.
-#[derive(Debug, Clone, PartialEq)]
-pub struct DemosPlan {
+/// Which demonstrations: everything that decides their content (the sweep's cache key).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DemoSet {
     pub style: DemoStyle,
     pub task: Task,
     pub objects: Vec<Object>,
+    /// Successful demonstrations kept per object.
     pub per_object: usize,
+    /// Base seed of the episodes (demo domain).
     pub seed: u64,
     pub image_size: usize,
+    /// Share of episodes whose first grasp misses and is retried.
     pub retry_share: f64,
+}
+
+/// What `harness demos` makes: validated once, run by [`make`]. The sweep builds one per dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemosPlan {
+    pub set: DemoSet,
     pub episodes_per_file: usize,
     /// Worker threads; `None` for all cores. The output does not depend on it.
     pub threads: Option<usize>,
@@ -92,7 +101,7 @@ impl DemosArgs {
         } else {
             self.objects.split(',').map(|o| o.trim().parse::<Object>()).collect::<Result<_, _>>()?
         };
-        let plan = DemosPlan {
+        let set = DemoSet {
             style,
             task: self.task,
             objects,
@@ -100,10 +109,8 @@ impl DemosArgs {
             seed: self.seed,
             image_size: self.image_size,
             retry_share: self.retry_share,
-            episodes_per_file: self.episodes_per_file,
-            threads: self.threads,
-            out,
         };
+        let plan = DemosPlan { set, episodes_per_file: self.episodes_per_file, threads: self.threads, out };
         plan.validate()?;
         Ok(plan)
     }
@@ -112,19 +119,19 @@ impl DemosArgs {
 impl DemosPlan {
     /// Refuses any setting out of range, naming its flag, before anything is written.
     pub fn validate(&self) -> Result<()> {
-        for (i, &object) in self.objects.iter().enumerate() {
-            self.task.check_object(object)?;
-            if self.objects[..i].contains(&object) {
+        for (i, &object) in self.set.objects.iter().enumerate() {
+            self.set.task.check_object(object)?;
+            if self.set.objects[..i].contains(&object) {
                 bail!("--objects names {object} twice");
             }
         }
-        if self.objects.is_empty() {
+        if self.set.objects.is_empty() {
             bail!("--objects names no object");
         }
-        if self.per_object == 0 || self.episodes_per_file == 0 {
+        if self.set.per_object == 0 || self.episodes_per_file == 0 {
             bail!("--per-object and --episodes-per-file must be at least 1");
         }
-        for (flag, value) in [("--per-object", self.per_object), ("--episodes-per-file", self.episodes_per_file)] {
+        for (flag, value) in [("--per-object", self.set.per_object), ("--episodes-per-file", self.episodes_per_file)] {
             if value > MAX_PER_OBJECT {
                 bail!("{flag} {value} must be at most {MAX_PER_OBJECT}");
             }
@@ -133,12 +140,12 @@ impl DemosPlan {
             bail!("--threads {threads} must be in 1..={}", crate::MAX_THREADS);
         }
         self.sim_config().validate()?;
-        DemoOptions { retry_share: self.retry_share }.validate().context("--retry-share")?;
+        DemoOptions { retry_share: self.set.retry_share }.validate().context("--retry-share")?;
         Ok(())
     }
 
     fn sim_config(&self) -> SimConfig {
-        SimConfig { image_width: self.image_size, image_height: self.image_size, ..SimConfig::default() }
+        SimConfig { image_width: self.set.image_size, image_height: self.set.image_size, ..SimConfig::default() }
     }
 }
 
@@ -158,21 +165,21 @@ pub fn run(args: DemosArgs) -> Result<()> {
 pub fn make(plan: &DemosPlan) -> Result<()> {
     plan.validate()?;
     let sim_config = plan.sim_config();
-    let options = DemoOptions { retry_share: plan.retry_share };
+    let options = DemoOptions { retry_share: plan.set.retry_share };
     let spec = DatasetSpec {
-        style: plan.style,
-        task: plan.task,
-        objects: plan.objects.clone(),
-        episodes_per_object: plan.per_object,
-        seed: plan.seed,
+        style: plan.set.style,
+        task: plan.set.task,
+        objects: plan.set.objects.clone(),
+        episodes_per_object: plan.set.per_object,
+        seed: plan.set.seed,
         fps: scenarios::CONTROL_HZ as u32,
-        image_width: plan.image_size,
-        image_height: plan.image_size,
+        image_width: plan.set.image_size,
+        image_height: plan.set.image_size,
         cameras: CameraName::ALL.iter().map(|c| c.name().to_owned()).collect(),
         tactile_rows: sim_config.tactile.rows,
         tactile_cols: sim_config.tactile.cols,
         episodes_per_file: plan.episodes_per_file,
-        retry_share: plan.retry_share,
+        retry_share: plan.set.retry_share,
     };
     let out = &plan.out;
     let _lock = scenarios::FolderLock::acquire(out)?;
@@ -182,20 +189,20 @@ pub fn make(plan: &DemosPlan) -> Result<()> {
         return check(out, None, 0, Depth::Structure);
     }
     let threads = plan.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
-    let total = (plan.objects.len() * plan.per_object) as u64;
+    let total = (plan.set.objects.len() * plan.set.per_object) as u64;
     let bar = crate::progress::bar(total, "demos", "per_sec").with_position(writer.episodes_done() as u64);
     let mut attempts: BTreeMap<Object, u64> = BTreeMap::new();
-    for (k, &object) in plan.objects.iter().enumerate() {
-        let kept_before = writer.episodes_done().saturating_sub(k * plan.per_object).min(plan.per_object);
+    for (k, &object) in plan.set.objects.iter().enumerate() {
+        let kept_before = writer.episodes_done().saturating_sub(k * plan.set.per_object).min(plan.set.per_object);
         let first_attempt = writer.last_attempt(object).map_or(0, |a| a + 1);
-        let needed = plan.per_object - kept_before;
+        let needed = plan.set.per_object - kept_before;
         let job = Job {
             config: &sim_config,
-            task: plan.task,
+            task: plan.set.task,
             object,
-            style: plan.style,
+            style: plan.set.style,
             options,
-            base_seed: plan.seed,
+            base_seed: plan.set.seed,
             first: first_attempt,
             needed,
             threads,
@@ -210,7 +217,7 @@ pub fn make(plan: &DemosPlan) -> Result<()> {
             &bar,
         )?;
         attempts.insert(object, tried);
-        bar.set_message(format!("{object}: kept {} of {} attempts", plan.per_object, tried));
+        bar.set_message(format!("{object}: kept {} of {} attempts", plan.set.per_object, tried));
     }
     writer.finish(&attempts)?;
     bar.finish();

@@ -14,7 +14,7 @@ fn main() -> std::process::ExitCode {
     policies::tune_matrix_products();
     // The command runs on one of rayon's threads: candle's gemm and the learning kernels split
     // large ops over rayon's pool, and from outside the pool every split is a hand-off to a worker
-    // and a wake-up back, where a worker runs its own share (a JIF step on two threads: 7% faster).
+    // and a wake-up back, where a worker runs its own share (faster: docs/benchmarks.md).
     match rayon::scope(|_| harness::run(args)) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
@@ -43,11 +43,10 @@ const RAYON_THREADS: &str = "RAYON_NUM_THREADS";
 ///   gemm and the learning kernels already split their work. A sweep runs one artifact per core,
 ///   so its workers would queue on that pool while its thread takes their cores (two policies
 ///   side by side trained at half the speed of one alone); a JIF step on two threads runs its two
-///   encoders side by side and was 12% faster without it.
+///   encoders side by side and is faster without it (docs/benchmarks.md).
 /// - rayon's thread count, spelled out as rayon would choose it. candle reads the variable before
 ///   every matrix product and, where it is unset, counts the physical cores in /proc/cpuinfo
-///   each time: tens of microseconds a product, which made the encoder's forward and backward of
-///   96 images 64.5 ms instead of 59.3 (its transformer alone 7.5 instead of 5.1).
+///   each time, tens of microseconds a product (docs/benchmarks.md).
 ///
 /// Both are read when first needed, and the environment of a running process cannot be changed
 /// safely, hence the restart.

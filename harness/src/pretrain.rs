@@ -165,12 +165,12 @@ impl PretrainPlan {
             ..self.model.encoder()
         };
         let mut config = PretrainConfig::new(self.method, encoder);
-        config.steps = self.steps;
-        config.batch_size = self.batch;
+        config.schedule.steps = self.steps;
+        config.schedule.batch_size = self.batch;
         config.optimizer.lr = self.lr;
         // Training seeds live in their own domain, apart from demonstration and evaluation seeds.
-        config.seed = scenarios::run_seed(scenarios::SeedDomain::Train, self.seed);
-        config.checkpoint_every = self.checkpoint_every;
+        config.schedule.seed = scenarios::run_seed(scenarios::SeedDomain::Train, self.seed);
+        config.schedule.checkpoint_every = self.checkpoint_every;
         config.jif.objective = self.objective;
         config.jif.beta = self.beta.unwrap_or(config.jif.beta);
         config.jif.lambda = self.lambda.unwrap_or(config.jif.lambda);
@@ -196,7 +196,7 @@ pub fn make(plan: &PretrainPlan) -> Result<()> {
         Method::Jif => ("pretrain jif", "JIF"),
         Method::Tcl => ("pretrain tcl", "TCL"),
     };
-    let bar = crate::progress::bar(config.steps, label, "per_sec");
+    let bar = crate::progress::bar(config.schedule.steps, label, "per_sec");
     pretrain(&config, &frames, &plan.out, |row| {
         bar.set_position(row.step);
         bar.set_message(format!("loss {:.4}", row.loss));

@@ -10,7 +10,7 @@ use policies::models::encoder::EncoderConfig;
 use policies::models::observation::EncoderSetup;
 use policies::training::checkpoint;
 use policies::training::validation::ValidationConfig;
-use policies::training::{Demos, TrainConfig, TrainRow, TrainSummary, train_policy};
+use policies::training::{Demos, Schedule, TrainConfig, TrainRow, TrainSummary, train_policy};
 use scenarios::{ActionSpec, ActionTargets, Task};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -344,17 +344,19 @@ fn train(plan: &TrainPlan, dataset: &Dataset, label: &str) -> Result<TrainSummar
         action_targets: plan.action_targets,
         image_size: (frames.height, frames.width),
         encoder_weights: weights.as_ref().map(weights_fingerprint).transpose()?,
-        steps,
-        batch_size: plan.batch,
+        schedule: Schedule {
+            steps,
+            batch_size: plan.batch,
+            warmup_steps: (steps / 20).min(500),
+            // Training seeds live in their own domain, apart from demonstration and evaluation seeds.
+            seed: scenarios::run_seed(scenarios::SeedDomain::Train, plan.seed),
+            checkpoint_every: steps.div_ceil(plan.checkpoints.max(1)).max(1),
+        },
         optimizer: policies::training::optim::AdamWConfig { lr: plan.lr, ..Default::default() },
-        warmup_steps: (steps / 20).min(500),
-        // Training seeds live in their own domain, apart from demonstration and evaluation seeds.
-        seed: scenarios::run_seed(scenarios::SeedDomain::Train, plan.seed),
-        checkpoint_every: steps.div_ceil(plan.checkpoints.max(1)).max(1),
         validation: ValidationConfig { patience: plan.patience, ..ValidationConfig::default() },
     };
     config.validate()?;
-    let bar = crate::progress::bar(config.steps, label, "per_sec");
+    let bar = crate::progress::bar(config.schedule.steps, label, "per_sec");
     let mut validated = String::new();
     let summary = train_policy(&config, &data, weights.as_ref(), out, |row| {
         bar.set_position(row.step);

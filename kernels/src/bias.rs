@@ -1,7 +1,7 @@
 //! The per-channel bias that linear layers and 1D convolutions add, as one op. candle's
 //! `broadcast_add` takes the bias's gradient with a reduction over the leading dimensions that
-//! works out each value's destination with divisions, several nanoseconds a value: at the
-//! transformer's sizes that was a fifth of its forward and backward. Here the sums run row by row,
+//! works out each value's destination with divisions, a large share of the transformer's time
+//! at its sizes (docs/benchmarks.md). Here the sums run row by row,
 //! in the same order as candle's, so every value is the same bit for bit.
 
 use crate::slices::contiguous_f32;

@@ -372,7 +372,7 @@ const FEW_COLUMNS: usize = 8;
 /// `weight` [O, K] (from `offset` in its storage) x `columns` [K, N] for a few columns, as
 /// products of at most 256 outputs with K contiguous on both sides. gemm takes its dot-product
 /// kernels for those and reads each weight once; for the whole [O, N] it repacks the weights on
-/// every call, 2.5 to 8 times slower at N = 8 down to 2 (the `ddim10_chunk` bench).
+/// every call, several times slower at inference (docs/benchmarks.md, the `ddim10_chunk` bench).
 fn few_columns_product(
     ws: &CpuStorage,
     offset: usize,

@@ -1,7 +1,7 @@
 //! Layer normalisation over the last dimension as one op with its own backward. Written with
 //! candle's ops it is six nodes each way, and the transformer's tensors are so small that candle's
 //! per-op cost and its strided reductions (the broadcast scale's and shift's gradients) are the
-//! whole of it: 0.15 ms backward for a [16, 5, 64] tensor, nine of them in a JIF step.
+//! whole of it (docs/benchmarks.md).
 
 use crate::slices::{contiguous_inputs, mean_and_rstd, norm_gradients};
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};

@@ -82,8 +82,8 @@ pub(crate) fn map_chunks<T: Send, R: Send>(
 }
 
 /// `f` of every value. On the calling thread at every size: these passes are memory-bound, and
-/// rayon's collect writes value by value where this loop vectorises (in parallel, the JIF step
-/// was about 4% slower on one thread and on two, measured in one process in alternation).
+/// rayon's collect writes value by value where this loop vectorises (in parallel the JIF step
+/// was slower, docs/benchmarks.md).
 pub(crate) fn map_values(input: &[f32], f: impl Fn(f32) -> f32) -> Vec<f32> {
     input.iter().map(|&x| f(x)).collect()
 }
@@ -105,7 +105,7 @@ pub(crate) fn relu_gradient(g: f32, y: f32) -> f32 {
 
 /// `rows` rows of `len` values, row `r` being `values(r)`, appended in order on the calling
 /// thread: the buffer is written once, where filling it on rayon's threads needs it zeroed first
-/// and, measured on the JIF step with two threads, is slower.
+/// (slower on the JIF step, docs/benchmarks.md).
 pub(crate) fn collect_rows<I: Iterator<Item = f32>>(rows: usize, len: usize, values: impl Fn(usize) -> I) -> Vec<f32> {
     let mut out = Vec::with_capacity(rows * len);
     for r in 0..rows {

@@ -13,7 +13,7 @@ use policies::runner::PolicyRunner;
 use policies::training::checkpoint;
 use policies::training::policy::sample_window;
 use policies::training::validation::ValidationConfig;
-use policies::training::{Demos, FrameSource, TrainConfig, train_policy};
+use policies::training::{Demos, FrameSource, Schedule, TrainConfig, train_policy};
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -85,12 +85,8 @@ fn config(encoder: EncoderSetup, frames: &dyn FrameSource) -> TrainConfig {
         action_targets: scenarios::ActionTargets::Delta,
         image_size: (16, 16),
         encoder_weights: None,
-        steps: 6,
-        batch_size: 4,
+        schedule: Schedule { steps: 6, batch_size: 4, warmup_steps: 2, seed: 11, checkpoint_every: 2 },
         optimizer: policies::training::optim::AdamWConfig { lr: 1e-3, ..Default::default() },
-        warmup_steps: 2,
-        seed: 11,
-        checkpoint_every: 2,
         validation: ValidationConfig { every: 2, windows: 8, ..ValidationConfig::default() },
     }
 }
@@ -156,7 +152,7 @@ fn baseline_training_resumes_bit_for_bit_and_the_policy_acts() {
     assert_eq!(weights(&whole.join("policy.safetensors")), weights(&crashed.join("policy.safetensors")));
     assert_eq!(std::fs::read_to_string(crashed.join("losses.csv")).expect("log"), log);
 
-    let other = TrainConfig { seed: 12, ..cfg.clone() };
+    let other = TrainConfig { schedule: Schedule { seed: 12, ..cfg.schedule }, ..cfg.clone() };
     let err = train_policy(&other, &demos(&frames), None, &crashed, |_| {}).expect_err("other config");
     assert!(err.to_string().contains("another config"), "{err}");
 
@@ -188,7 +184,8 @@ fn a_frozen_encoder_caches_its_latents_and_needs_all_its_weights() {
     let params = Params::new(4, &Device::Cpu);
     ViTacT::new(&encoder_config, params.var_builder()).expect("encoder");
     let encoder_weights = params.tensors().expect("weights");
-    let cfg = TrainConfig { steps: 3, ..config(EncoderSetup::Frozen(encoder_config.clone()), &frames) };
+    let base = config(EncoderSetup::Frozen(encoder_config.clone()), &frames);
+    let cfg = TrainConfig { schedule: Schedule { steps: 3, ..base.schedule }, ..base };
     let out = tmp.path().join("frozen");
     train_policy(&cfg, &demos(&frames), Some(&encoder_weights), &out, |_| {}).expect("train");
     let cache = checkpoint::load(&out.join("latents.safetensors"), &Device::Cpu).expect("latents");
@@ -218,10 +215,11 @@ fn init_weights_load_into_every_view_cnn_and_unknown_names_are_refused() {
     safetensors::serialize_to_file([("stem.weight", &stem)], None, &file).expect("write");
     let loaded = candle_core::safetensors::load(&file, &Device::Cpu).expect("read").into_iter().collect();
     // A vanishing learning rate, so that the loaded values are still there after one step.
+    let base = config(baseline(), &frames);
     let cfg = TrainConfig {
-        steps: 1,
+        schedule: Schedule { steps: 1, ..base.schedule },
         optimizer: policies::training::optim::AdamWConfig { lr: 1e-20, ..Default::default() },
-        ..config(baseline(), &frames)
+        ..base
     };
     let out = tmp.path().join("init");
     train_policy(&cfg, &demos(&frames), Some(&loaded), &out, |_| {}).expect("train");
@@ -242,11 +240,11 @@ fn init_weights_load_into_every_view_cnn_and_unknown_names_are_refused() {
 fn a_diverging_run_stops_with_an_error_and_keeps_the_last_good_checkpoint() {
     let tmp = tempfile::tempdir().expect("dir");
     let frames = Grey::new();
+    let base = config(baseline(), &frames);
     let cfg = TrainConfig {
-        steps: 50,
-        checkpoint_every: 1,
+        schedule: Schedule { steps: 50, checkpoint_every: 1, ..base.schedule },
         optimizer: policies::training::optim::AdamWConfig { lr: 1e30, max_grad_norm: None, ..Default::default() },
-        ..config(baseline(), &frames)
+        ..base
     };
     let out = tmp.path().join("diverged");
     let err = train_policy(&cfg, &demos(&frames), None, &out, |_| {}).expect_err("diverges");

@@ -55,10 +55,10 @@ impl PretrainData for Crashing {
 fn config(method: Method) -> PretrainConfig {
     let mut config = PretrainConfig::new(method, tiny_encoder(true, true));
     config.jif.hidden_dim = 32;
-    config.steps = 6;
-    config.batch_size = 4;
-    config.warmup_steps = 2;
-    config.checkpoint_every = 3;
+    config.schedule.steps = 6;
+    config.schedule.batch_size = 4;
+    config.schedule.warmup_steps = 2;
+    config.schedule.checkpoint_every = 3;
     config
 }
 
@@ -104,7 +104,8 @@ fn pretraining_writes_its_outputs_and_resumes_bit_for_bit() {
         let (a, b) = (tensors(&straight), tensors(&again));
         let differing: Vec<&String> = a.iter().zip(&b).filter(|(x, y)| x.1 != y.1).map(|(x, _)| &x.0).collect();
         assert!(differing.is_empty(), "{method:?}: the resumed run differs in {differing:?}");
-        let other = PretrainConfig { steps: 7, ..config(method) };
+        let base = config(method);
+        let other = PretrainConfig { schedule: policies::training::Schedule { steps: 7, ..base.schedule }, ..base };
         let err = pretrain(&other, &Noise, &again, |_| {}).expect_err("another config");
         assert!(err.to_string().contains("another config"), "{err}");
     }

@@ -3,6 +3,7 @@
 
 use super::config::{Method, SweepConfig};
 use crate::choices::{EncoderChoice, JifObjective, ModelSize};
+use crate::demos::DemoSet;
 use crate::train::Budget;
 use anyhow::{Context, Result};
 use datasets::Dataset;
@@ -35,18 +36,6 @@ impl Cell {
     pub fn file_name(&self) -> String {
         format!("{}.json", self.id())
     }
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DemosKey {
-    pub style: DemoStyle,
-    pub task: Task,
-    pub objects: Vec<Object>,
-    pub per_object: usize,
-    pub seed: u64,
-    pub image_size: usize,
-    /// Share of episodes whose first grasp misses and is retried.
-    pub retry_share: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -87,7 +76,7 @@ pub struct PolicyKey {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Artifact {
-    Demos(DemosKey),
+    Demos(DemoSet),
     Encoder(EncoderKey),
     Policy(PolicyKey),
 }
@@ -214,7 +203,7 @@ impl Plan {
             hash
         };
         let demos = |style, task, objects: Vec<Object>, per_object| {
-            Artifact::Demos(DemosKey {
+            Artifact::Demos(DemoSet {
                 style,
                 task,
                 objects,

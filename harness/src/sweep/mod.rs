@@ -87,14 +87,8 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     scenarios::write_atomically(&dir.join("key.json"), &serde_json::to_vec_pretty(&artifact.key_json())?)?;
     match artifact {
-        Artifact::Demos(d) => crate::demos::make(&DemosPlan {
-            style: d.style,
-            task: d.task,
-            objects: d.objects.clone(),
-            per_object: d.per_object,
-            seed: d.seed,
-            image_size: d.image_size,
-            retry_share: d.retry_share,
+        Artifact::Demos(set) => crate::demos::make(&DemosPlan {
+            set: set.clone(),
             episodes_per_file: DEFAULT_EPISODES_PER_FILE,
             threads: Some(config.threads),
             out: dir,

@@ -9,11 +9,12 @@ pub mod pretrain;
 pub mod validation;
 
 pub use policy::{Demos, FrameSource, TrainConfig, TrainRow, TrainSummary, train_policy};
+pub use pretrain::{PretrainConfig, pretrain};
 
 use crate::{PolicyError, Result};
 use checkpoint::write_atomically;
-use serde::Serialize;
 use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// A row of a `losses.csv`: the optimiser step it was logged at.
@@ -72,20 +73,38 @@ pub const MAX_STEPS: u64 = 100_000_000;
 /// The largest batch: far past what fits in memory at the paper's sizes.
 pub const MAX_BATCH: usize = 65_536;
 
-/// Checks the settings every training loop shares, naming the field and its allowed range: step
-/// counts in 1..=MAX_STEPS, a batch in `min_batch..=MAX_BATCH`, a positive, finite learning rate
-/// (the command lines bound it further).
-pub fn check_schedule(steps: u64, checkpoint_every: u64, batch: usize, min_batch: usize, lr: f64) -> Result<()> {
-    for (name, value) in [("steps", steps), ("checkpoint_every", checkpoint_every)] {
-        if !(1..=MAX_STEPS).contains(&value) {
-            return Err(PolicyError::Config(format!("{name} {value} must be in 1..={MAX_STEPS}")));
+/// How long a training loop runs, on what batches, from which seed, checkpointing how often:
+/// shared by encoder pre-training and policy training (flattened into their configs' JSON).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Schedule {
+    /// Optimiser steps.
+    pub steps: u64,
+    pub batch_size: usize,
+    /// Steps of linear learning-rate warm-up before the cosine decay.
+    pub warmup_steps: u64,
+    /// The run's seed (initial weights, batches, noise), already in the training seed domain.
+    pub seed: u64,
+    /// Steps between checkpoints.
+    pub checkpoint_every: u64,
+}
+
+impl Schedule {
+    /// Checks the settings every training loop shares, naming the field and its allowed range:
+    /// step counts in 1..=MAX_STEPS, a batch in `min_batch..=MAX_BATCH`, a positive, finite
+    /// learning rate `lr` (the command lines bound it further).
+    pub fn check(&self, min_batch: usize, lr: f64) -> Result<()> {
+        for (name, value) in [("steps", self.steps), ("checkpoint_every", self.checkpoint_every)] {
+            if !(1..=MAX_STEPS).contains(&value) {
+                return Err(PolicyError::Config(format!("{name} {value} must be in 1..={MAX_STEPS}")));
+            }
         }
+        let batch = self.batch_size;
+        if !(min_batch..=MAX_BATCH).contains(&batch) {
+            return Err(PolicyError::Config(format!("batch_size {batch} must be in {min_batch}..={MAX_BATCH}")));
+        }
+        if !(lr > 0.0 && lr.is_finite()) {
+            return Err(PolicyError::Config(format!("learning rate {lr} must be positive and finite")));
+        }
+        Ok(())
     }
-    if !(min_batch..=MAX_BATCH).contains(&batch) {
-        return Err(PolicyError::Config(format!("batch_size {batch} must be in {min_batch}..={MAX_BATCH}")));
-    }
-    if !(lr > 0.0 && lr.is_finite()) {
-        return Err(PolicyError::Config(format!("learning rate {lr} must be positive and finite")));
-    }
-    Ok(())
 }

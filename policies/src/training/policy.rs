@@ -9,7 +9,7 @@ use crate::rng::Rng;
 use crate::training::checkpoint::{self, TrainingState};
 use crate::training::optim::{AdamW, AdamWConfig, cosine_lr};
 use crate::training::validation::{Plateau, ValidationConfig, ValidationScores, ValidationSet};
-use crate::training::{self, LossLog};
+use crate::training::{self, LossLog, Schedule};
 use crate::{PolicyError, Result};
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
@@ -30,12 +30,9 @@ pub struct TrainConfig {
     /// Fingerprint of the encoder weights the run starts from (pre-trained or `--init-weights`),
     /// so that a resume with other weights is refused.
     pub encoder_weights: Option<String>,
-    pub steps: u64,
-    pub batch_size: usize,
+    #[serde(flatten)]
+    pub schedule: Schedule,
     pub optimizer: AdamWConfig,
-    pub warmup_steps: u64,
-    pub seed: u64,
-    pub checkpoint_every: u64,
     /// Scoring on the validation episodes and the plateau rule that may end training early.
     pub validation: ValidationConfig,
 }
@@ -63,7 +60,7 @@ impl TrainConfig {
             return Err(PolicyError::Config(format!("image size {:?} must be positive", self.image_size)));
         }
         self.validation.validate()?;
-        training::check_schedule(self.steps, self.checkpoint_every, self.batch_size, 1, self.optimizer.lr)
+        self.schedule.check(1, self.optimizer.lr)
     }
 }
 
@@ -316,7 +313,7 @@ pub fn train_policy(
     demos.check()?;
     training::create_out_dir(out)?;
     let device = Device::Cpu;
-    let policy = DiffusionPolicy::new(config.policy.clone(), config.seed, &device)?;
+    let policy = DiffusionPolicy::new(config.policy.clone(), config.schedule.seed, &device)?;
     let c = &config.policy;
 
     // Frozen: the encoder lives outside the trained parameters and its latents are cached.
@@ -388,7 +385,7 @@ pub fn train_policy(
         &demos.validation_tasks,
         &policy,
         config.validation.windows,
-        &mut Rng::new(config.seed).fork(7),
+        &mut Rng::new(config.schedule.seed).fork(7),
     )?;
     let validation = match validation_set {
         Some(set) => {
@@ -405,7 +402,7 @@ pub fn train_policy(
     let mut history: Vec<f64> = Vec::new();
 
     let mut optimizer = AdamW::new(policy.params.clone(), config.optimizer);
-    let mut rng = Rng::new(config.seed).fork(2);
+    let mut rng = Rng::new(config.schedule.seed).fork(2);
     let ckpt_path = out.join("checkpoint.safetensors");
     let mut resumed_at = None;
     if ckpt_path.exists() {
@@ -444,18 +441,18 @@ pub fn train_policy(
 
     let (h, k) = (c.obs_horizon, c.action_horizon);
     let mut last_validation = None;
-    while optimizer.step_count() < config.steps && !plateau.reached() {
+    while optimizer.step_count() < config.schedule.steps && !plateau.reached() {
         let step = optimizer.step_count();
-        let lr = cosine_lr(config.optimizer.lr, step, config.steps, config.warmup_steps);
+        let lr = cosine_lr(config.optimizer.lr, step, config.schedule.steps, config.schedule.warmup_steps);
         optimizer.set_lr(lr);
         let (mut obs_frames, mut action_frames, mut tasks) = (Vec::new(), Vec::new(), Vec::new());
-        for _ in 0..config.batch_size {
+        for _ in 0..config.schedule.batch_size {
             let (episode, obs, actions) = sample_window(&demos.episodes, h, k, &mut rng);
             obs_frames.extend(obs);
             action_frames.extend(actions);
             tasks.push(demos.tasks[episode]);
         }
-        let b = config.batch_size;
+        let b = config.schedule.batch_size;
         let (timesteps, noise) = policy.draw_noise(&[b, k, c.action_dim], &mut rng)?;
         // The loss and gradients of the windows in `rows`, weighted by their share of the batch.
         let part = |rows: std::ops::Range<usize>| -> Result<(f64, candle_core::backprop::GradStore)> {
@@ -496,7 +493,7 @@ pub fn train_policy(
         let stats = optimizer.step(&grads)?;
         policy.update_ema(optimizer.step_count())?;
         let mut row = TrainRow::new(optimizer.step_count(), value, lr, stats.grad_norm);
-        let last = row.step == config.steps;
+        let last = row.step == config.schedule.steps;
         if let Some((set, cond, targets)) = &validation
             && (row.step.is_multiple_of(config.validation.every) || last)
         {
@@ -515,7 +512,7 @@ pub fn train_policy(
         }
         log.push(row);
         on_step(&row);
-        if row.step.is_multiple_of(config.checkpoint_every) || last || plateau.reached() {
+        if row.step.is_multiple_of(config.schedule.checkpoint_every) || last || plateau.reached() {
             save(&optimizer, &rng, &log, &history)?;
         }
     }
@@ -533,7 +530,7 @@ pub fn train_policy(
     checkpoint::save(&out.join("policy.safetensors"), config, &state, &groups)?;
     Ok(TrainSummary {
         steps: optimizer.step_count(),
-        stopped_early: optimizer.step_count() < config.steps,
+        stopped_early: optimizer.step_count() < config.schedule.steps,
         best_action_mse: (!history.is_empty()).then(|| plateau.best()),
         last_validation,
     })

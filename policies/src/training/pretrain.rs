@@ -8,7 +8,7 @@ use crate::params::Params;
 use crate::rng::Rng;
 use crate::training::checkpoint::{self, TrainingState};
 use crate::training::optim::{AdamW, AdamWConfig, cosine_lr};
-use crate::training::{self, LossLog};
+use crate::training::{self, LossLog, Schedule};
 use crate::{PolicyError, Result};
 use candle_core::Device;
 use serde::{Deserialize, Serialize};
@@ -30,13 +30,9 @@ pub struct PretrainConfig {
     pub method: Method,
     /// The JIF settings; TCL uses its encoder only.
     pub jif: JifConfig,
-    pub steps: u64,
-    pub batch_size: usize,
+    #[serde(flatten)]
+    pub schedule: Schedule,
     pub optimizer: AdamWConfig,
-    pub warmup_steps: u64,
-    pub seed: u64,
-    /// Steps between checkpoints.
-    pub checkpoint_every: u64,
 }
 
 impl PretrainConfig {
@@ -44,19 +40,15 @@ impl PretrainConfig {
         Self {
             method,
             jif: JifConfig { encoder, ..JifConfig::default() },
-            steps: 2000,
-            batch_size: 32,
+            schedule: Schedule { steps: 2000, batch_size: 32, warmup_steps: 100, seed: 0, checkpoint_every: 200 },
             optimizer: AdamWConfig { lr: 3e-4, ..AdamWConfig::default() },
-            warmup_steps: 100,
-            seed: 0,
-            checkpoint_every: 200,
         }
     }
 
     pub fn validate(&self) -> Result<()> {
         self.jif.validate()?;
         // Pairs at least: the covariance and contrastive terms compare samples of a batch.
-        training::check_schedule(self.steps, self.checkpoint_every, self.batch_size, 2, self.optimizer.lr)
+        self.schedule.check(2, self.optimizer.lr)
     }
 }
 
@@ -110,15 +102,15 @@ pub fn pretrain(
     let device = Device::Cpu;
     training::create_out_dir(out)?;
     let learner = match config.method {
-        Method::Jif => Learner::Jif(Box::new(Jif::new(config.jif.clone(), config.seed, &device)?)),
+        Method::Jif => Learner::Jif(Box::new(Jif::new(config.jif.clone(), config.schedule.seed, &device)?)),
         Method::Tcl => {
-            let params = Params::new(config.seed, &device);
+            let params = Params::new(config.schedule.seed, &device);
             let model = TclModel::new(&TclConfig { encoder: config.jif.encoder.clone() }, params.var_builder())?;
             Learner::Tcl { params, model: Box::new(model) }
         }
     };
     let mut optimizer = AdamW::new(learner.params().clone(), config.optimizer);
-    let mut rng = Rng::new(config.seed).fork(1);
+    let mut rng = Rng::new(config.schedule.seed).fork(1);
     let ckpt_path = out.join("checkpoint.safetensors");
     let mut resumed_at = None;
     if ckpt_path.exists() {
@@ -150,26 +142,26 @@ pub fn pretrain(
         checkpoint::save(&ckpt_path, config, &state, &groups)?;
         log.save()
     };
-    while optimizer.step_count() < config.steps {
+    while optimizer.step_count() < config.schedule.steps {
         let step = optimizer.step_count();
-        let lr = cosine_lr(config.optimizer.lr, step, config.steps, config.warmup_steps);
+        let lr = cosine_lr(config.optimizer.lr, step, config.schedule.steps, config.schedule.warmup_steps);
         optimizer.set_lr(lr);
         let loss = match &learner {
             Learner::Jif(jif) => {
-                let (now, later) = data.pair_batch(config.batch_size, config.jif.frame_offset, &mut rng)?;
+                let (now, later) = data.pair_batch(config.schedule.batch_size, config.jif.frame_offset, &mut rng)?;
                 jif.student.loss(&config.jif, &jif.teacher, &now, &later, &mut rng)?.total
             }
-            Learner::Tcl { model, .. } => model.loss(&data.triplet_batch(config.batch_size, &mut rng)?)?,
+            Learner::Tcl { model, .. } => model.loss(&data.triplet_batch(config.schedule.batch_size, &mut rng)?)?,
         };
         let value = training::finite_loss(&loss, step)?;
         let stats = optimizer.step(&loss.backward()?)?;
         if let Learner::Jif(jif) = &learner {
-            jif.update_teacher(optimizer.step_count(), config.steps)?;
+            jif.update_teacher(optimizer.step_count(), config.schedule.steps)?;
         }
         let row = LossRow { step: optimizer.step_count(), loss: value, lr, grad_norm: stats.grad_norm };
         log.push(row);
         on_step(&row);
-        if row.step.is_multiple_of(config.checkpoint_every) || row.step == config.steps {
+        if row.step.is_multiple_of(config.schedule.checkpoint_every) || row.step == config.schedule.steps {
             save(&optimizer, &rng, &log)?;
         }
     }
