@@ -6,6 +6,7 @@ use policies::models::encoder::EncoderConfig;
 use policies::models::jif::Objective;
 use policies::models::observation::BaselineConfig;
 use policies::models::policy::PolicyConfig;
+use policies::training::pretrain::Method;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -96,12 +97,11 @@ impl JifObjective {
     }
 }
 
-/// The pre-training method, parsed from its name (`jif`, `tcl`) with the names listed in `--help`.
-pub fn method_parser() -> impl clap::builder::TypedValueParser<Value = policies::training::pretrain::Method> {
+/// The pre-training method, parsed from its name (`Method::name`) with the names listed in `--help`.
+pub fn method_parser() -> impl clap::builder::TypedValueParser<Value = Method> {
     use clap::builder::TypedValueParser as _;
-    clap::builder::PossibleValuesParser::new(["jif", "tcl"]).map(|name| match name.as_str() {
-        "tcl" => policies::training::pretrain::Method::Tcl,
-        _ => policies::training::pretrain::Method::Jif,
+    clap::builder::PossibleValuesParser::new(Method::ALL.map(Method::name)).try_map(|name| {
+        Method::ALL.into_iter().find(|m| m.name() == name).ok_or_else(|| format!("unknown method `{name}`"))
     })
 }
 

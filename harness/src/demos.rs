@@ -110,9 +110,7 @@ impl DemosArgs {
             image_size: self.image_size,
             retry_share: self.retry_share,
         };
-        let plan = DemosPlan { set, episodes_per_file: self.episodes_per_file, threads: self.threads, out };
-        plan.validate()?;
-        Ok(plan)
+        Ok(DemosPlan { set, episodes_per_file: self.episodes_per_file, threads: self.threads, out })
     }
 }
 

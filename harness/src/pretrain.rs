@@ -192,11 +192,7 @@ pub fn make(plan: &PretrainPlan) -> Result<()> {
     let config = plan.config(&dataset)?;
     let _lock = scenarios::FolderLock::acquire(&plan.out)?;
     let frames = Frames::load(&dataset, dataset.episodes().len())?;
-    let (label, name) = match plan.method {
-        Method::Jif => ("pretrain jif", "JIF"),
-        Method::Tcl => ("pretrain tcl", "TCL"),
-    };
-    let bar = crate::progress::bar(config.schedule.steps, label, "per_sec");
+    let bar = crate::progress::bar(config.schedule.steps, &format!("pretrain {}", plan.method.name()), "per_sec");
     pretrain(&config, &frames, &plan.out, |row| {
         bar.set_position(row.step);
         bar.set_message(format!("loss {:.4}", row.loss));
@@ -204,7 +200,9 @@ pub fn make(plan: &PretrainPlan) -> Result<()> {
     bar.finish();
     println!("wrote {}: encoder.safetensors, checkpoint.safetensors, losses.csv, config.json", plan.out.display());
     // What the encoder keeps of its own data, beside raw pixels and a random encoder.
-    if let Some(results) = crate::probe::probe_pretrained(&plan.data, &dataset, &plan.out, name)? {
+    if let Some(results) =
+        crate::probe::probe_pretrained(&plan.data, &dataset, &plan.out, &plan.method.name().to_uppercase())?
+    {
         print!("{}", crate::probe::markdown(&results));
         println!("wrote {}: probe.json, probe.md, probe.png", plan.out.display());
     }

@@ -15,6 +15,8 @@ pub enum PolicyError {
     Checkpoint { path: PathBuf, problem: String },
     #[error("training diverged at step {step}: {what} is not finite")]
     NonFinite { step: u64, what: String },
+    #[error(transparent)]
+    Table(#[from] scenarios::TableError),
     #[error("could not write {path}")]
     Write {
         path: PathBuf,

@@ -124,10 +124,7 @@ impl Artifact {
     pub fn label(&self) -> String {
         match self {
             Artifact::Demos(d) => format!("{} {} demos x{}", d.style, d.task, d.per_object),
-            Artifact::Encoder(e) => {
-                let method = if e.method == PretrainMethod::Jif { "jif" } else { "tcl" };
-                format!("{method} encoder{}", if e.tactile { " + touch" } else { "" })
-            }
+            Artifact::Encoder(e) => format!("{} encoder{}", e.method.name(), if e.tactile { " + touch" } else { "" }),
             Artifact::Policy(p) => format!("policy {}", p.label),
         }
     }

@@ -56,8 +56,6 @@ pub fn pca2(rows: &[Vec<f32>]) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// Writes `latents.png` and `latents.csv` into `out` from the encoder in `encoder_dir` and the
-/// first two demos of each object in the human dataset `data`.
 /// A row of `latents.csv`: one frame's latent on the first two principal components.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LatentPoint {
@@ -69,6 +67,8 @@ pub struct LatentPoint {
     pub pc2: f64,
 }
 
+/// Writes `latents.png` and `latents.csv` into `out` from the encoder in `encoder_dir` and the
+/// first two demos of each object in the human dataset `data`.
 pub fn figure(encoder_dir: &Path, data: &Path, objects: &[Object], out: &Path) -> Result<()> {
     let (_, encoder, _params) = load_encoder(&encoder_file(encoder_dir), &Device::Cpu)?;
     let dataset = Dataset::open(data)?;

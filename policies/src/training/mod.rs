@@ -12,7 +12,6 @@ pub use policy::{Demos, FrameSource, TrainConfig, TrainRow, TrainSummary, train_
 pub use pretrain::{PretrainConfig, pretrain};
 
 use crate::{PolicyError, Result};
-use checkpoint::write_atomically;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -49,8 +48,7 @@ impl<R: LoggedStep> LossLog<R> {
     }
 
     pub fn save(&self) -> Result<()> {
-        let bytes = scenarios::to_csv(&self.rows).map_err(|e| PolicyError::Config(e.to_string()))?;
-        write_atomically(&self.path, &bytes)
+        Ok(scenarios::write_csv(&self.path, &self.rows)?)
     }
 }
 

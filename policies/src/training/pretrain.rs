@@ -24,6 +24,18 @@ pub enum Method {
     Tcl,
 }
 
+impl Method {
+    pub const ALL: [Method; 2] = [Method::Jif, Method::Tcl];
+
+    /// The name the command line and the progress messages use: `jif` or `tcl`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Jif => "jif",
+            Method::Tcl => "tcl",
+        }
+    }
+}
+
 /// Everything that decides a pre-training run; saved beside its outputs and checked on resume.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PretrainConfig {
