@@ -60,6 +60,12 @@ pub struct PretrainArgs {
     /// JIF only: weight of the variance floor on the latents (overrides --objective).
     #[arg(long)]
     variance_weight: Option<f64>,
+    /// JIF only: width of the latent action z_t, the inverse model's bottleneck.
+    #[arg(long)]
+    latent_action_dim: Option<usize>,
+    /// JIF only: frames F between o_t and the predicted o_{t+F}.
+    #[arg(long)]
+    frame_offset: Option<usize>,
     /// Output folder; a run found there with the same config is resumed.
     #[arg(long)]
     out: PathBuf,
@@ -119,6 +125,8 @@ pub struct PretrainPlan {
     pub objective: Objective,
     pub beta: Option<f64>,
     pub lambda: Option<f64>,
+    pub latent_action_dim: Option<usize>,
+    pub frame_offset: Option<usize>,
     pub out: PathBuf,
 }
 
@@ -146,6 +154,8 @@ impl PretrainArgs {
             objective,
             beta: self.beta,
             lambda: self.lambda,
+            latent_action_dim: self.latent_action_dim,
+            frame_offset: self.frame_offset,
             out: self.out.clone(),
         }
     }
@@ -174,6 +184,8 @@ impl PretrainPlan {
         config.jif.objective = self.objective;
         config.jif.beta = self.beta.unwrap_or(config.jif.beta);
         config.jif.lambda = self.lambda.unwrap_or(config.jif.lambda);
+        config.jif.latent_action_dim = self.latent_action_dim.unwrap_or(config.jif.latent_action_dim);
+        config.jif.frame_offset = self.frame_offset.unwrap_or(config.jif.frame_offset);
         config.validate()?;
         Ok(config)
     }
@@ -190,6 +202,14 @@ pub fn make(plan: &PretrainPlan) -> Result<()> {
         bail!("{} holds {} episode(s); pre-training needs at least 2", plan.data.display(), dataset.episodes().len());
     }
     let config = plan.config(&dataset)?;
+    let longest = dataset.episodes().iter().map(|e| e.length).max().unwrap_or(0);
+    if plan.method == Method::Jif && config.jif.frame_offset >= longest {
+        bail!(
+            "--frame-offset {} needs an episode longer than that; the longest in {} has {longest} frames",
+            config.jif.frame_offset,
+            plan.data.display()
+        );
+    }
     let _lock = scenarios::FolderLock::acquire(&plan.out)?;
     let frames = Frames::load(&dataset, dataset.episodes().len())?;
     let bar = crate::progress::bar(config.schedule.steps, &format!("pretrain {}", plan.method.name()), "per_sec");

@@ -26,7 +26,7 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
     for method in ["jif", "tcl"] {
         let out = tmp.path().join(method);
         let out_arg = out.to_str().expect("utf-8");
-        run(&[
+        let mut args = vec![
             "pretrain",
             "--method",
             method,
@@ -40,8 +40,21 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
             "2",
             "--out",
             out_arg,
-        ])
-        .expect("pretrain");
+        ];
+        if method == "jif" {
+            args.extend(["--latent-action-dim", "2", "--frame-offset", "3"]);
+        }
+        run(&args).expect("pretrain");
+        if method == "jif" {
+            let config: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(out.join("config.json")).expect("config.json")).expect("json");
+            let jif = &config["jif"];
+            assert_eq!(
+                (jif["latent_action_dim"].as_u64(), jif["frame_offset"].as_u64()),
+                (Some(2), Some(3)),
+                "{config}"
+            );
+        }
         let log = std::fs::read_to_string(out.join("losses.csv")).expect("losses.csv");
         assert_eq!(log.lines().count(), 4, "{method}: header and three steps");
         let (config, _, params) =
@@ -98,6 +111,11 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
     assert!(bounds("--steps", "18446744073709551615").contains("steps 18446744073709551615 must be in 1..=100000000"));
     assert!(bounds("--batch", "1").contains("batch_size 1 must be in 2..=65536"));
     assert!(bounds("--lr", "3").contains("--lr 3 must be in (0, 1)"));
+    assert!(
+        bounds("--latent-action-dim", "0").contains("latent_action_dim, hidden_dim and frame_offset must be positive")
+    );
+    let err = bounds("--frame-offset", "100000");
+    assert!(err.contains("--frame-offset 100000 needs an episode longer than that; the longest in"), "{err}");
     assert!(!unused.join("losses.csv").exists(), "nothing trained");
 
     let err =

@@ -107,6 +107,8 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 checkpoint_every: DEFAULT_CHECKPOINT_EVERY,
                 objective,
                 beta: None,
+                latent_action_dim: None,
+                frame_offset: None,
                 lambda: None,
                 out: dir,
             })
