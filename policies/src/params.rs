@@ -8,6 +8,7 @@ use candle_core::{DType, Device, Shape, Tensor, Var};
 use candle_nn::VarBuilder;
 use candle_nn::init::{FanInOut, Init, NormalOrUniform};
 use candle_nn::var_builder::SimpleBackend;
+use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex, MutexGuard};
 
@@ -123,14 +124,22 @@ impl Params {
     }
 
     /// Exponential moving average: `self = rate * self + (1 - rate) * other`, for every variable.
+    /// The variables are blended on rayon's threads, each on its own, so the values do not depend
+    /// on the thread count.
     pub fn ema_update(&self, other: &Params, rate: f64) -> Result<()> {
-        let mine = self.lock()?;
-        let theirs = other.lock()?;
-        for (name, var) in mine.iter() {
-            let source = theirs.get(name).ok_or_else(|| PolicyError::Config(format!("EMA source lacks `{name}`")))?;
+        let theirs = other.lock()?.clone();
+        let pairs = self
+            .vars()?
+            .into_iter()
+            .map(|(name, var)| match theirs.get(&name) {
+                Some(source) => Ok((var, source.clone())),
+                None => Err(PolicyError::Config(format!("EMA source lacks `{name}`"))),
+            })
+            .collect::<Result<Vec<_>>>()?;
+        pairs.par_iter().try_for_each(|(var, source)| -> Result<()> {
             var.set(&kernels::blend(var.as_tensor(), source.as_tensor(), rate as f32)?)?;
-        }
-        Ok(())
+            Ok(())
+        })
     }
 
     fn init_tensor(&self, shape: &Shape, init: Init) -> candle_core::Result<Tensor> {

@@ -5,6 +5,7 @@ use crate::params::Params;
 use crate::{PolicyError, Result};
 use candle_core::backprop::GradStore;
 use candle_core::{Shape, Tensor};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -66,8 +67,10 @@ impl AdamW {
     pub fn step(&mut self, grads: &GradStore) -> Result<StepStats> {
         let vars = self.params.vars()?;
         let with_grads: Vec<_> = vars.iter().filter_map(|(name, var)| Some((name, var, grads.get(var)?))).collect();
+        // Each variable on its own thread and the norm summed in order: the same values on any
+        // number of threads.
         let squares = with_grads
-            .iter()
+            .par_iter()
             .map(|(_, _, grad)| kernels::sum_of_squares(grad))
             .collect::<candle_core::Result<Vec<f64>>>()?;
         let grad_norm = squares.iter().sum::<f64>().sqrt();
@@ -97,17 +100,22 @@ impl AdamW {
             inv_bias1: (1.0 / bias1) as f32,
             inv_bias2: (1.0 / bias2) as f32,
         };
-        for (name, var, grad) in with_grads {
-            let n = var.elem_count();
-            let moments = match self.moments.get(name) {
-                Some(Moments(m)) => m.clone(),
-                None => Tensor::zeros(2 * n, candle_core::DType::F32, var.device())?,
-            };
-            // Not tracked: the moments do not chain every step's graph onto the next.
-            let packed = update.apply(var.as_tensor(), grad, &moments)?;
-            var.set(&packed.narrow(0, 0, n)?.reshape(var.shape())?)?;
-            self.moments.insert(name.clone(), Moments(packed.narrow(0, n, 2 * n)?));
-        }
+        let moments = &self.moments;
+        let updated = with_grads
+            .par_iter()
+            .map(|(name, var, grad)| -> Result<(String, Moments)> {
+                let n = var.elem_count();
+                let moments = match moments.get(*name) {
+                    Some(Moments(m)) => m.clone(),
+                    None => Tensor::zeros(2 * n, candle_core::DType::F32, var.device())?,
+                };
+                // Not tracked: the moments do not chain every step's graph onto the next.
+                let packed = update.apply(var.as_tensor(), grad, &moments)?;
+                var.set(&packed.narrow(0, 0, n)?.reshape(var.shape())?)?;
+                Ok(((*name).clone(), Moments(packed.narrow(0, n, 2 * n)?)))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        self.moments.extend(updated);
         Ok(StepStats { grad_norm })
     }
 

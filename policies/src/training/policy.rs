@@ -12,6 +12,7 @@ use crate::training::validation::{Plateau, ValidationConfig, ValidationScores, V
 use crate::training::{self, LossLog, Schedule};
 use crate::{PolicyError, Result};
 use candle_core::{Device, Tensor};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -479,15 +480,21 @@ pub fn train_policy(
         };
         if let Some((second_value, second_grads)) = second {
             value += second_value;
-            for (_, var) in policy.params.vars()? {
-                let sum = match (grads.get(&var), second_grads.get(&var)) {
-                    (Some(a), Some(b)) => Some((a + b)?),
-                    (None, Some(b)) => Some(b.clone()),
-                    _ => None,
-                };
-                if let Some(sum) = sum {
-                    grads.insert(&var, sum);
-                }
+            let sums = policy
+                .params
+                .vars()?
+                .into_par_iter()
+                .map(|(_, var)| {
+                    let sum = match (grads.get(&var), second_grads.get(&var)) {
+                        (Some(a), Some(b)) => Some((a + b)?),
+                        (None, Some(b)) => Some(b.clone()),
+                        _ => None,
+                    };
+                    Ok(sum.map(|sum| (var, sum)))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            for (var, sum) in sums.into_iter().flatten() {
+                grads.insert(&var, sum);
             }
         }
         let stats = optimizer.step(&grads)?;
