@@ -52,8 +52,9 @@ impl PretrainConfig {
         Self {
             method,
             jif: JifConfig { encoder, ..JifConfig::default() },
-            schedule: Schedule { steps: 2000, batch_size: 32, warmup_steps: 100, seed: 0, checkpoint_every: 200 },
-            optimizer: AdamWConfig { lr: 3e-4, ..AdamWConfig::default() },
+            // Chosen by the probe on demonstration seeds (docs/representations.md), for both methods.
+            schedule: Schedule { steps: 3000, batch_size: 16, warmup_steps: 100, seed: 0, checkpoint_every: 200 },
+            optimizer: AdamWConfig { lr: 3e-3, ..AdamWConfig::default() },
         }
     }
 
