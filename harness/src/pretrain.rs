@@ -31,11 +31,11 @@ pub struct PretrainArgs {
     /// Leave the tactile tokens out (the no-touch condition).
     #[arg(long)]
     no_tactile: bool,
-    #[arg(long, default_value_t = 3000)]
+    #[arg(long, default_value_t = PretrainConfig::DEFAULT_STEPS)]
     steps: u64,
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = PretrainConfig::DEFAULT_BATCH)]
     batch: usize,
-    #[arg(long, default_value_t = 3e-3)]
+    #[arg(long, default_value_t = PretrainConfig::DEFAULT_LR)]
     lr: f64,
     /// Training seed (initial weights, batches, noise).
     #[arg(long, default_value_t = 0)]

@@ -127,15 +127,16 @@ impl Params {
     /// The variables are blended on rayon's threads, each on its own, so the values do not depend
     /// on the thread count.
     pub fn ema_update(&self, other: &Params, rate: f64) -> Result<()> {
-        let theirs = other.lock()?.clone();
-        let pairs = self
-            .vars()?
-            .into_iter()
-            .map(|(name, var)| match theirs.get(&name) {
-                Some(source) => Ok((var, source.clone())),
-                None => Err(PolicyError::Config(format!("EMA source lacks `{name}`"))),
-            })
-            .collect::<Result<Vec<_>>>()?;
+        // The pairs are gathered under both locks, which are released before the threads start.
+        let pairs = {
+            let (mine, theirs) = (self.lock()?, other.lock()?);
+            mine.iter()
+                .map(|(name, var)| match theirs.get(name) {
+                    Some(source) => Ok((var.clone(), source.clone())),
+                    None => Err(PolicyError::Config(format!("EMA source lacks `{name}`"))),
+                })
+                .collect::<Result<Vec<_>>>()?
+        };
         pairs.par_iter().try_for_each(|(var, source)| -> Result<()> {
             var.set(&kernels::blend(var.as_tensor(), source.as_tensor(), rate as f32)?)?;
             Ok(())

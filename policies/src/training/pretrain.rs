@@ -48,13 +48,24 @@ pub struct PretrainConfig {
 }
 
 impl PretrainConfig {
+    // The budget, chosen by the probe on demonstration seeds (docs/representations.md), for both
+    // methods; `harness pretrain`'s defaults.
+    pub const DEFAULT_STEPS: u64 = 3000;
+    pub const DEFAULT_BATCH: usize = 16;
+    pub const DEFAULT_LR: f64 = 3e-3;
+
     pub fn new(method: Method, encoder: EncoderConfig) -> Self {
         Self {
             method,
             jif: JifConfig { encoder, ..JifConfig::default() },
-            // Chosen by the probe on demonstration seeds (docs/representations.md), for both methods.
-            schedule: Schedule { steps: 3000, batch_size: 16, warmup_steps: 100, seed: 0, checkpoint_every: 200 },
-            optimizer: AdamWConfig { lr: 3e-3, ..AdamWConfig::default() },
+            schedule: Schedule {
+                steps: Self::DEFAULT_STEPS,
+                batch_size: Self::DEFAULT_BATCH,
+                warmup_steps: 100,
+                seed: 0,
+                checkpoint_every: 200,
+            },
+            optimizer: AdamWConfig { lr: Self::DEFAULT_LR, ..AdamWConfig::default() },
         }
     }
 
