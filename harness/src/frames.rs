@@ -77,11 +77,19 @@ impl Frames {
         Ok(frames)
     }
 
-    pub fn random_episode(&self, rng: &mut policies::rng::Rng, min_len: usize) -> (usize, usize) {
+    /// A uniformly drawn episode of at least `min_len` frames, as (first frame, length); an error
+    /// where none is that long, which would otherwise never end the draw.
+    pub fn random_episode(&self, rng: &mut policies::rng::Rng, min_len: usize) -> policies::Result<(usize, usize)> {
+        if !self.episodes.iter().any(|&(_, len)| len >= min_len) {
+            return Err(policies::PolicyError::Config(format!(
+                "no episode has the {min_len} frames a sample needs (the longest has {})",
+                self.episodes.iter().map(|&(_, len)| len).max().unwrap_or(0)
+            )));
+        }
         loop {
             let (start, len) = self.episodes[rng.below(self.episodes.len())];
             if len >= min_len {
-                return (start, len);
+                return Ok((start, len));
             }
         }
     }
@@ -119,5 +127,44 @@ impl FrameSource for Frames {
         let frames: Vec<(&[u8], &[f32])> =
             indices.iter().map(|&i| (self.images[i].as_slice(), self.tactile[i].as_slice())).collect();
         encoder_input(&frames, self.views, self.height, self.width)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frames_with_episode_lengths(lengths: &[usize]) -> Frames {
+        let mut episodes = Vec::new();
+        let mut start = 0;
+        for &len in lengths {
+            episodes.push((start, len));
+            start += len;
+        }
+        Frames {
+            images: vec![Vec::new(); start],
+            tactile: vec![Vec::new(); start],
+            state: vec![Vec::new(); start],
+            environment: vec![Vec::new(); start],
+            phases: vec![scenarios::Phase::PreGrasp; start],
+            actions: None,
+            episodes,
+            tactile_norm: TactileNorm { mean: Vec::new(), std: Vec::new() },
+            views: 3,
+            width: 32,
+            height: 32,
+        }
+    }
+
+    #[test]
+    fn random_episode_draws_only_long_enough_episodes_and_refuses_when_none_is() {
+        let frames = frames_with_episode_lengths(&[2, 5, 1, 7]);
+        let mut rng = policies::rng::Rng::new(0);
+        for _ in 0..200 {
+            let (start, len) = frames.random_episode(&mut rng, 5).expect("two episodes are long enough");
+            assert!((start, len) == (2, 5) || (start, len) == (8, 7), "drew ({start}, {len})");
+        }
+        let err = frames.random_episode(&mut rng, 8).expect_err("no episode has 8 frames");
+        assert!(err.to_string().contains("8 frames") && err.to_string().contains("longest has 7"), "{err}");
     }
 }

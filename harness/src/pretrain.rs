@@ -75,7 +75,7 @@ impl PretrainData for Frames {
     fn pair_batch(&self, batch: usize, offset: usize, rng: &mut Rng) -> policies::Result<(EncoderInput, EncoderInput)> {
         let (mut now, mut later) = (Vec::with_capacity(batch), Vec::with_capacity(batch));
         for _ in 0..batch {
-            let (start, len) = self.random_episode(rng, offset + 1);
+            let (start, len) = self.random_episode(rng, offset + 1)?;
             let t = start + rng.below(len - offset);
             now.push(t);
             later.push(t + offset);
@@ -86,11 +86,11 @@ impl PretrainData for Frames {
     fn triplet_batch(&self, batch: usize, rng: &mut Rng) -> policies::Result<TclBatch> {
         let mut groups = [Vec::new(), Vec::new(), Vec::new(), Vec::new()];
         for _ in 0..batch {
-            let (start, len) = self.random_episode(rng, 3);
+            let (start, len) = self.random_episode(rng, 3)?;
             let i = rng.below(len - 2);
             let j = i + 1 + rng.below((len - i - 2).min(3));
             let k = j + 1 + rng.below(len - j - 1);
-            let (other_start, other_len) = self.random_episode(rng, 1);
+            let (other_start, other_len) = self.random_episode(rng, 1)?;
             groups[0].push(start + i);
             groups[1].push(start + j);
             groups[2].push(start + k);
@@ -209,6 +209,9 @@ pub fn make(plan: &PretrainPlan) -> Result<()> {
             config.jif.frame_offset,
             plan.data.display()
         );
+    }
+    if plan.method == Method::Tcl && longest < 3 {
+        bail!("TCL samples three frames of one episode; the longest in {} has {longest}", plan.data.display());
     }
     let _lock = scenarios::FolderLock::acquire(&plan.out)?;
     let frames = Frames::load(&dataset, dataset.episodes().len())?;
