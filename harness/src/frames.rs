@@ -80,10 +80,10 @@ impl Frames {
     /// A uniformly drawn episode of at least `min_len` frames, as (first frame, length); an error
     /// where none is that long, which would otherwise never end the draw.
     pub fn random_episode(&self, rng: &mut policies::rng::Rng, min_len: usize) -> policies::Result<(usize, usize)> {
-        if !self.episodes.iter().any(|&(_, len)| len >= min_len) {
+        let longest = self.episodes.iter().map(|&(_, len)| len).max().unwrap_or(0);
+        if longest < min_len {
             return Err(policies::PolicyError::Config(format!(
-                "no episode has the {min_len} frames a sample needs (the longest has {})",
-                self.episodes.iter().map(|&(_, len)| len).max().unwrap_or(0)
+                "no episode has the {min_len} frames a sample needs (the longest has {longest})"
             )));
         }
         loop {
