@@ -1,7 +1,7 @@
 //! What a dataset holds: its spec, its frames, and the feature table of `info.json`.
 
 use crate::{DatasetError, Result};
-use scenarios::{DemoStyle, Object, Phase, Task};
+use scenarios::{DemoStyle, Object, Phase, SeedDomain, Task};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
@@ -18,6 +18,10 @@ pub struct DatasetSpec {
     pub episodes_per_object: usize,
     /// The user's base seed; episode seeds derive from it.
     pub seed: u64,
+    /// Where the episodes' scenes are drawn from: `demo`, or `validation` for a held-out set
+    /// (probes, choosing hyperparameters) that shares no scene with any demo dataset.
+    #[serde(default = "demo_domain")]
+    pub seed_domain: SeedDomain,
     pub fps: u32,
     pub image_width: usize,
     pub image_height: usize,
@@ -30,6 +34,11 @@ pub struct DatasetSpec {
     /// Share of episodes whose first grasp misses and is retried (0 in datasets made before it).
     #[serde(default)]
     pub retry_share: f64,
+}
+
+/// The seed domain of datasets written before the spec recorded it.
+fn demo_domain() -> SeedDomain {
+    SeedDomain::Demo
 }
 
 impl DatasetSpec {

@@ -1,7 +1,7 @@
 //! Datasets round-trip, resume to the same bytes, and refuse corrupt input by file name.
 
 use datasets::{Dataset, DatasetError, DatasetSpec, DatasetWriter, Frame, Image, Recording};
-use scenarios::{DemoStyle, Object, Phase, Task};
+use scenarios::{DemoStyle, Object, Phase, SeedDomain, Task};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -12,6 +12,7 @@ fn spec(style: DemoStyle) -> DatasetSpec {
         objects: vec![Object::Eggplant, Object::Hammer],
         episodes_per_object: 3,
         seed: 1,
+        seed_domain: SeedDomain::Demo,
         fps: 10,
         image_width: 8,
         image_height: 6,
@@ -125,6 +126,10 @@ fn an_interrupted_generation_is_incomplete_and_resumes_to_the_same_bytes() {
     // The differing field, one line, not the whole spec.
     let field = format!("`episodes_per_object`: {} -> {}", spec.episodes_per_object, spec.episodes_per_object + 1);
     assert!(err.to_string().ends_with(&field), "{err}");
+    // Validation scenes never extend a demo dataset.
+    let held_out = DatasetSpec { seed_domain: SeedDomain::Validation, ..spec.clone() };
+    let Err(err) = DatasetWriter::open(resumed.path(), held_out) else { panic!("another domain was accepted") };
+    assert!(err.to_string().ends_with("`seed_domain`: \"demo\" -> \"validation\""), "{err}");
 }
 
 #[test]

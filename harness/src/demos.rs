@@ -41,6 +41,10 @@ pub struct DemosArgs {
     /// Base seed; every episode's seed derives from it (demo domain, disjoint from evaluation).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Draw the scenes from the validation domain instead: a held-out set for probes and for
+    /// choosing hyperparameters, sharing no scene with any demo dataset or evaluation.
+    #[arg(long)]
+    validation: bool,
     /// Side of the camera images, in pixels.
     #[arg(long, default_value_t = 64)]
     image_size: usize,
@@ -76,8 +80,10 @@ pub struct DemoSet {
     pub objects: Vec<Object>,
     /// Successful demonstrations kept per object.
     pub per_object: usize,
-    /// Base seed of the episodes (demo domain).
+    /// Base seed of the episodes.
     pub seed: u64,
+    /// `Demo`, or `Validation` for a held-out set.
+    pub seed_domain: SeedDomain,
     pub image_size: usize,
     /// Share of episodes whose first grasp misses and is retried.
     pub retry_share: f64,
@@ -107,6 +113,7 @@ impl DemosArgs {
             objects,
             per_object: self.per_object,
             seed: self.seed,
+            seed_domain: if self.validation { SeedDomain::Validation } else { SeedDomain::Demo },
             image_size: self.image_size,
             retry_share: self.retry_share,
         };
@@ -170,6 +177,7 @@ pub fn make(plan: &DemosPlan) -> Result<()> {
         objects: plan.set.objects.clone(),
         episodes_per_object: plan.set.per_object,
         seed: plan.set.seed,
+        seed_domain: plan.set.seed_domain,
         fps: scenarios::CONTROL_HZ as u32,
         image_width: plan.set.image_size,
         image_height: plan.set.image_size,
@@ -201,6 +209,7 @@ pub fn make(plan: &DemosPlan) -> Result<()> {
             style: plan.set.style,
             options,
             base_seed: plan.set.seed,
+            seed_domain: plan.set.seed_domain,
             first: first_attempt,
             needed,
             threads,
@@ -230,6 +239,7 @@ struct Job<'a> {
     style: DemoStyle,
     options: DemoOptions,
     base_seed: u64,
+    seed_domain: SeedDomain,
     /// The first attempt index to run (after a resume, the one after the last recorded).
     first: u64,
     /// Successful episodes still needed.
@@ -244,7 +254,7 @@ type Attempt = (u64, Result<DemoEpisode, sim::SimError>);
 /// were handed to `keep`, in attempt order, whatever the thread count. Returns the number of the
 /// attempt after the last one kept (the attempts made, counting those before a resume).
 fn generate(job: &Job, mut keep: impl FnMut(DemoEpisode, u64) -> Result<()>, bar: &ProgressBar) -> Result<u64> {
-    let Job { config, task, object, style, options, base_seed, first, needed, threads } = *job;
+    let Job { config, task, object, style, options, base_seed, seed_domain, first, needed, threads } = *job;
     if needed == 0 {
         return Ok(first);
     }
@@ -264,7 +274,7 @@ fn generate(job: &Job, mut keep: impl FnMut(DemoEpisode, u64) -> Result<()>, bar
                     if attempt >= stop.load(Ordering::SeqCst) {
                         return;
                     }
-                    let seed = episode_seed(SeedDomain::Demo, base_seed, object, attempt);
+                    let seed = episode_seed(seed_domain, base_seed, object, attempt);
                     if send.send((attempt, record_demo_with(&mut env, task, object, style, seed, options))).is_err() {
                         return;
                     }

@@ -376,8 +376,8 @@ pub fn probe_pretrained(
     run_on(&plan, dataset).map(Some)
 }
 
-/// The probes of a sweep's representations on its robot dataset, scored on its last
-/// `test_episodes` (the validation episodes), written into `out`.
+/// The probes of a sweep's representations on its probe dataset, scored on `test_episodes` spread
+/// over it, written into `out`.
 pub fn probe_into(
     data: &Path,
     sources: Vec<FeatureSource>,
@@ -388,7 +388,7 @@ pub fn probe_into(
         data: data.to_owned(),
         sources,
         test_episodes,
-        held_out: HeldOut::Last,
+        held_out: HeldOut::Spread,
         max_episodes: None,
         out: out.to_owned(),
     };

@@ -58,6 +58,30 @@ fn demos_are_the_same_bytes_whatever_the_thread_count_and_check_passes() {
 }
 
 #[test]
+fn validation_demos_draw_their_scenes_from_the_validation_domain_and_never_extend_demo_ones() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let make = |dir: &Path, extra: &[&str]| {
+        let out = dir.to_str().expect("utf-8");
+        let args = ["demos", "--style", "teleop", "--objects", "eggplant", "--per-object", "2", "--image-size", "16"];
+        run(&[&args[..], extra, &["--out", out]].concat())
+    };
+    let (held_out, demo) = (tmp.path().join("held_out"), tmp.path().join("demo"));
+    make(&held_out, &["--validation"]).expect("validation demos");
+    make(&demo, &[]).expect("demos");
+    let seeds = |dir: &Path| -> Vec<u64> {
+        datasets::Dataset::open(dir).expect("open").episodes().iter().map(|e| e.seed).collect()
+    };
+    let domains: Vec<_> = seeds(&held_out).into_iter().map(scenarios::seed_domain).collect();
+    assert_eq!(domains, [Some(scenarios::SeedDomain::Validation); 2]);
+    assert!(seeds(&demo).iter().all(|&s| scenarios::seed_domain(s) == Some(scenarios::SeedDomain::Demo)));
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(held_out.join("meta/info.json")).expect("info")).expect("json");
+    assert_eq!(info["jif_bench"]["spec"]["seed_domain"], "validation", "{info}");
+    let err = make(&demo, &["--validation"]).expect_err("validation scenes added to a demo dataset");
+    assert!(err.contains("seed_domain"), "{err}");
+}
+
+#[test]
 fn a_human_dataset_has_no_actions_and_opens_in_pyarrow() {
     let tmp = tempfile::tempdir().expect("dir");
     let dir = tmp.path().join("human");

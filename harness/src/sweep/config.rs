@@ -13,6 +13,10 @@ const QUICK: &str = include_str!("../../../configs/quick.toml");
 const SMOKE: &str = include_str!("../../../configs/smoke.toml");
 const PAPER: &str = include_str!("../../../configs/paper.toml");
 
+/// The fewest probe demos: three to fit on (one of them to choose the ridge penalties on) and one
+/// to score.
+pub const MIN_PROBE_DEMOS: usize = 4;
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Preset {
@@ -110,6 +114,9 @@ pub struct SweepConfig {
     pub retry_share: f64,
     /// Teleop demos held out for validation (the robot datasets' last episodes), never trained on.
     pub validation_demos: usize,
+    /// Teleop demos of the in-distribution object, from validation-domain scenes, that the probe
+    /// reads (a third held out for scoring); 0 probes nothing.
+    pub probe_demos: usize,
     /// What the policies predict: `absolute` end-effector targets or the recorded `delta`s.
     pub action_targets: ActionTargets,
     /// Passes over the training frames of a policy on cached latents or state.
@@ -225,6 +232,9 @@ impl SweepConfig {
         if self.objects.is_empty() {
             bail!("config `objects` is empty");
         }
+        if (1..MIN_PROBE_DEMOS).contains(&self.probe_demos) {
+            bail!("config `probe_demos` {} must be 0 (no probe) or at least {MIN_PROBE_DEMOS}", self.probe_demos);
+        }
         fn twice<T: PartialEq + fmt::Debug>(name: &str, list: &[T]) -> Result<()> {
             match list.iter().enumerate().find(|(i, x)| list[..*i].contains(x)) {
                 Some((_, x)) => bail!("config `{name}` lists {x:?} twice"),
@@ -248,6 +258,7 @@ impl SweepConfig {
             ("train_batch", self.train_batch as u64, 65_536),
             ("threads", self.threads as u64, crate::MAX_THREADS as u64),
             ("validation_demos", self.validation_demos as u64, 10_000),
+            ("probe_demos", self.probe_demos as u64, 10_000),
         ];
         for (name, value, max) in bounded {
             if value > max {
@@ -264,6 +275,11 @@ impl SweepConfig {
             }
         }
         Ok(())
+    }
+
+    /// The probe demos held out for scoring: a third, spread over the dataset.
+    pub fn probe_test_episodes(&self) -> usize {
+        (self.probe_demos / 3).max(1)
     }
 
     /// The largest robot demo count any policy of `task` needs.
@@ -331,5 +347,6 @@ mod tests {
         assert!(err("trials = 9223372036854775807").contains("`trials` 9223372036854775807 must be at most"));
         assert!(err("human_demos_per_object = 9223372036854775807").contains("human_demos_per_object"));
         assert!(err("robot_demos = [9223372036854775807]").contains("must be at most"));
+        assert!(err("probe_demos = 3").contains("`probe_demos` 3 must be 0 (no probe) or at least 4"));
     }
 }

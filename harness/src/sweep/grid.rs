@@ -8,7 +8,7 @@ use crate::train::Budget;
 use anyhow::{Context, Result};
 use datasets::Dataset;
 use policies::training::pretrain::Method as PretrainMethod;
-use scenarios::{DemoStyle, Object, Task};
+use scenarios::{DemoStyle, Object, SeedDomain, Task};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -157,13 +157,15 @@ pub struct Plan {
     policies: BTreeMap<Cell, String>,
     human_grasp: String,
     latent_encoder: Option<String>,
-    probes: Probes,
+    probes: Option<Probes>,
 }
 
-/// What the sweep's probe reads: the robot grasp dataset, and the representations of the grasp
-/// comparison (its encoders without touch, and the DP baseline's CNNs at the table's demo count).
+/// What the sweep's probe reads: teleop demos of the in-distribution object drawn from the
+/// validation domain, which nothing trains on, and the representations of the grasp comparison
+/// (its encoders without touch, and the DP baseline's CNNs at the table's demo count).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Probes {
+    /// The probe dataset's artifact.
     pub data: String,
     /// (name, encoder artifact).
     pub encoders: Vec<(String, String)>,
@@ -199,17 +201,19 @@ impl Plan {
             artifacts.entry(hash.clone()).or_insert(artifact);
             hash
         };
-        let demos = |style, task, objects: Vec<Object>, per_object| {
+        let demos_from = |seed_domain, style, task, objects: Vec<Object>, per_object| {
             Artifact::Demos(DemoSet {
                 style,
                 task,
                 objects,
                 per_object,
                 seed: config.seed,
+                seed_domain,
                 image_size: config.image_size,
                 retry_share: config.retry_share,
             })
         };
+        let demos = |style, task, objects, per_object| demos_from(SeedDomain::Demo, style, task, objects, per_object);
         let human_grasp =
             add(demos(DemoStyle::Human, Task::Grasp, config.objects.clone(), config.human_demos_per_object));
         let human_peg = add(demos(DemoStyle::Human, Task::Peg, vec![Object::Peg], config.human_peg_demos));
@@ -280,18 +284,29 @@ impl Plan {
             object: in_distribution,
             demos: config.generalization_demos,
         };
-        let mut probes = Probes { data: robot_grasp, ..Probes::default() };
-        for &method in &config.methods {
-            let cell = in_table(method);
-            match method {
-                Method::DpJif | Method::DpTcl => {
-                    if let Some(EncoderChoice::Pretrained(id)) = encoders.get(&cell) {
-                        probes.encoders.push((method.label().trim_start_matches("DP + ").to_owned(), id.clone()));
+        let mut probes = None;
+        if config.probe_demos > 0 {
+            let set = demos_from(
+                SeedDomain::Validation,
+                DemoStyle::Teleop,
+                Task::Grasp,
+                vec![in_distribution],
+                config.probe_demos,
+            );
+            let mut probed = Probes { data: add(set), ..Probes::default() };
+            for &method in &config.methods {
+                let cell = in_table(method);
+                match method {
+                    Method::DpJif | Method::DpTcl => {
+                        if let Some(EncoderChoice::Pretrained(id)) = encoders.get(&cell) {
+                            probed.encoders.push((method.label().trim_start_matches("DP + ").to_owned(), id.clone()));
+                        }
                     }
+                    Method::Dp => probed.policies.push(("DP's CNNs".to_owned(), policies[&cell].clone())),
+                    Method::DpState => {}
                 }
-                Method::Dp => probes.policies.push(("DP's CNNs".to_owned(), policies[&cell].clone())),
-                Method::DpState => {}
             }
+            probes = Some(probed);
         }
         Self { cells: cells.into_iter().collect(), artifacts, policies, human_grasp, latent_encoder, probes }
     }
@@ -324,9 +339,9 @@ impl Plan {
         self.human_grasp.clone()
     }
 
-    /// The representations the sweep probes, and on which data.
-    pub fn probes(&self) -> &Probes {
-        &self.probes
+    /// The representations the sweep probes, and on which data; None when it probes nothing.
+    pub fn probes(&self) -> Option<&Probes> {
+        self.probes.as_ref()
     }
 
     /// The JIF encoder (no touch, grasp human demos) whose latents the latent figure shows.
@@ -383,5 +398,27 @@ mod tests {
         assert!(CODE_FINGERPRINT.len() == 16 && CODE_FINGERPRINT.chars().all(|c| c.is_ascii_hexdigit()));
         let changed = Artifact::hash_of(&policy.key_json_of("0000000000000000"));
         assert_ne!(changed, policy.hash(), "changed code, same cache entry");
+    }
+
+    #[test]
+    fn the_probe_reads_validation_scenes_that_nothing_trains_on() {
+        let config = SweepConfig::preset(Preset::Quick).expect("quick");
+        let plan = Plan::new(&config);
+        let probes = plan.probes().expect("the quick preset probes");
+        match plan.artifact(&probes.data) {
+            Ok(Artifact::Demos(set)) => {
+                assert_eq!(set.seed_domain, SeedDomain::Validation);
+                assert_eq!(
+                    (set.style, set.per_object, set.objects.clone()),
+                    (DemoStyle::Teleop, 60, vec![Object::Eggplant])
+                );
+            }
+            other => panic!("the probe data is not a dataset: {other:?}"),
+        }
+        let trained_on: Vec<&String> = plan.artifacts.values().flat_map(Artifact::parents).collect();
+        assert!(!trained_on.contains(&&probes.data), "no encoder or policy is made from the probe's data");
+        let names: Vec<&str> = probes.encoders.iter().chain(&probes.policies).map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["TCL", "JIF", "DP's CNNs"]);
+        assert!(Plan::new(&SweepConfig { probe_demos: 0, ..config }).probes().is_none());
     }
 }

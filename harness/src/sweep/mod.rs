@@ -214,13 +214,13 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
     // The latent figure and the probe are made once, by the first shard.
     let first_shard = shard.is_none_or(|s| s.index == 0);
     let latent_encoder = plan.latent_encoder().filter(|_| !out.join("latents.png").exists() && first_shard);
-    let probes = plan.probes();
     let probe_dir = out.join("probe");
-    let probe_now = !probe_dir.join("probe.json").exists() && first_shard;
+    let probes = plan.probes().filter(|_| !probe_dir.join("probe.json").exists() && first_shard);
     // The artifacts the pending cells, the latent figure and the probe need, in stage order.
     let mut wanted: Vec<String> = pending.iter().map(|c| plan.policy_of(c)).collect();
     wanted.extend(latent_encoder.clone());
-    if probe_now {
+    if let Some(probes) = probes {
+        wanted.push(probes.data.clone());
         wanted.extend(probes.encoders.iter().chain(&probes.policies).map(|(_, id)| id.clone()));
     }
     let mut needed: Vec<&Artifact> = Vec::new();
@@ -255,7 +255,7 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
         save_timings(&timings)?;
     }
 
-    if probe_now {
+    if let Some(probes) = probes {
         use crate::probe::FeatureSource;
         let started = Instant::now();
         let dir = |id: &String| plan.artifact(id).map(|a| a.dir(cache));
@@ -269,7 +269,7 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
         let mut sources = vec![FeatureSource::Pixels { components: crate::probe::PIXEL_COMPONENTS }];
         sources.extend(crate::probe::random_like_first_encoder(&learned)?);
         sources.extend(learned);
-        crate::probe::probe_into(&dir(&probes.data)?, sources, config.validation_demos.max(1), &probe_dir)?;
+        crate::probe::probe_into(&dir(&probes.data)?, sources, config.probe_test_episodes(), &probe_dir)?;
         *timings.entry("probe".to_owned()).or_default() += started.elapsed().as_secs_f64();
         save_timings(&timings)?;
     }

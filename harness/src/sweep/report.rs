@@ -380,13 +380,16 @@ fn report_md(
     if let Ok(table) = std::fs::read_to_string(out.join("probe").join("probe.md")) {
         let _ = writeln!(
             md,
-            "\n## Probe: what each representation keeps\n\nRidge linear probes on the robot grasp \
-             dataset's frames, fitted on its training episodes and scored on its {} validation \
-             episodes (R^2; phase as accuracy), with each feature set's spread: mean per-dimension \
-             std, |mean|/std (large when every frame sits near one point) and effective rank \
-             (participation ratio). Raw-pixel PCA and a randomly initialised encoder are \
-             references.\n\n{table}\n![probe](probe/probe.png)\n",
-            config.validation_demos
+            "\n## Probe: what each representation keeps\n\nRidge linear probes on {} teleop demos of \
+             the {} from validation-domain scenes, which no encoder or policy trained on: fitted on \
+             {} episodes and scored on the other {}, spread over them (R^2; phase as accuracy), \
+             with each feature set's spread: mean per-dimension std, |mean|/std (large when every \
+             frame sits near one point) and effective rank (participation ratio). Raw-pixel PCA \
+             and a randomly initialised encoder are references.\n\n{table}\n![probe](probe/probe.png)\n",
+            config.probe_demos,
+            config.objects[0],
+            config.probe_demos - config.probe_test_episodes(),
+            config.probe_test_episodes()
         );
     }
     let failures: BTreeMap<&str, usize> = cells
