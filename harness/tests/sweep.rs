@@ -70,6 +70,12 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     }
     assert!(report.contains("| DP's CNNs |") && report.contains("object_x R^2"), "{report}");
     assert!(report.contains("4 teleop demos of the eggplant from validation-domain scenes"), "{report}");
+    // The claims come first, each with its verdict.
+    let claims = report.find("## The paper's claims, checked").expect("the claims section");
+    assert!(claims < report.find("## Success rate against robot demos").expect("the curve"), "{report}");
+    for claim in ["| With 10 robot demos or fewer,", "| Across objects,", "| Touch helps", "| Every method"] {
+        assert!(report.contains(claim), "the claim {claim} is checked: {report}");
+    }
     // The sweep restarts itself with one candle thread (its workers must not share candle's pool)
     // and rayon's thread count spelled out (else candle counts the cores before every product).
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());

@@ -3,6 +3,7 @@
 //! atomically, so a killed sweep started again redoes no finished cell. `--shard I/N` runs a
 //! deterministic slice of the cells; `harness aggregate` merges the slices.
 
+mod claims;
 pub mod config;
 mod grid;
 pub(crate) mod latents;

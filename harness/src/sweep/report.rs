@@ -328,6 +328,8 @@ fn report_md(
     if !missing.is_empty() {
         let _ = writeln!(md, "**Missing cells** ({}): {}\n", missing.len(), missing.join(", "));
     }
+    let tallies: BTreeMap<Cell, Tally> = cells.iter().map(|(c, r)| (c.clone(), tally(r))).collect();
+    md.push_str(&super::claims::markdown(&super::claims::check(config, &tallies)));
     md.push_str("## Success rate against robot demos\n\n![success vs demos](success_vs_demos.png)\n\n");
     md.push_str("| Method | demos | successes | rate | 95% Wilson interval |\n|---|---|---|---|---|\n");
     for (cell, result) in cells {
@@ -378,18 +380,23 @@ fn report_md(
         );
     }
     if let Ok(table) = std::fs::read_to_string(out.join("probe").join("probe.md")) {
+        // The episode counts as the probe recorded them.
+        let probe: serde_json::Value = std::fs::read(out.join("probe").join("probe.json"))
+            .ok()
+            .and_then(|bytes| serde_json::from_slice(&bytes).ok())
+            .unwrap_or_default();
+        let count = |side: &str| probe["episodes"][side].as_u64().unwrap_or(0);
+        let (train, test) = (count("train"), count("test"));
         let _ = writeln!(
             md,
             "\n## Probe: what each representation keeps\n\nRidge linear probes on {} teleop demos of \
              the {} from validation-domain scenes, which no encoder or policy trained on: fitted on \
-             {} episodes and scored on the other {}, spread over them (R^2; phase as accuracy), \
-             with each feature set's spread: mean per-dimension std, |mean|/std (large when every \
-             frame sits near one point) and effective rank (participation ratio). Raw-pixel PCA \
-             and a randomly initialised encoder are references.\n\n{table}\n![probe](probe/probe.png)\n",
-            config.probe_demos,
+             {train} episodes and scored on the other {test}, spread over them (R^2; phase as \
+             accuracy), with each feature set's spread: mean per-dimension std, |mean|/std (large \
+             when every frame sits near one point) and effective rank (participation ratio). \
+             Raw-pixel PCA and a randomly initialised encoder are references.\n\n{table}\n![probe](probe/probe.png)\n",
+            train + test,
             config.objects[0],
-            config.probe_demos - config.probe_test_episodes(),
-            config.probe_test_episodes()
         );
     }
     let failures: BTreeMap<&str, usize> = cells
