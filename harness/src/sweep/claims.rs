@@ -51,6 +51,30 @@ fn separated_above(a: Tally, b: Tally) -> bool {
     a.wilson95().0 > b.wilson95().1
 }
 
+/// The verdict that `a` beats `b` at one of the demo counts of `pairs`, where `leans` says whether
+/// a count's rates lean that way (the claim holds where they also separate), and every count's
+/// figures under the two `names`.
+fn paired(
+    pairs: &[(usize, Tally, Tally)],
+    leans: impl Fn(Tally, Tally) -> bool,
+    names: [&str; 2],
+) -> (Verdict, String) {
+    let verdict = if pairs.iter().any(|&(_, a, b)| leans(a, b) && separated_above(a, b)) {
+        Verdict::Holds
+    } else if pairs.iter().any(|&(_, a, b)| leans(a, b)) {
+        Verdict::NotSeparated
+    } else {
+        Verdict::DoesNotHold
+    };
+    let [first, second] = names;
+    let evidence = pairs
+        .iter()
+        .map(|&(d, a, b)| format!("{d} demos: {first} {} against {second} {}", interval(a), interval(b)))
+        .collect::<Vec<_>>()
+        .join("; ");
+    (verdict, evidence)
+}
+
 /// Every claim the sweep's cells can speak to, in the paper's order.
 pub fn check(config: &SweepConfig, cells: &BTreeMap<Cell, Tally>) -> Vec<Claim> {
     let grasp = |method, object, demos| Cell { method, tactile: false, task: Task::Grasp, object, demos };
@@ -69,19 +93,8 @@ pub fn check(config: &SweepConfig, cells: &BTreeMap<Cell, Tally>) -> Vec<Claim> 
             })
             .collect();
         if !pairs.is_empty() {
-            let ahead = |&(_, jif, dp): &(usize, Tally, Tally)| jif.rate() > 2.0 * dp.rate() && jif.successes > 0;
-            let verdict = if pairs.iter().any(|p| ahead(p) && separated_above(p.1, p.2)) {
-                Verdict::Holds
-            } else if pairs.iter().any(ahead) {
-                Verdict::NotSeparated
-            } else {
-                Verdict::DoesNotHold
-            };
-            let evidence = pairs
-                .iter()
-                .map(|&(d, jif, dp)| format!("{d} demos: DP + JIF {} against DP {}", interval(jif), interval(dp)))
-                .collect::<Vec<_>>()
-                .join("; ");
+            let twice = |jif: Tally, dp: Tally| jif.successes > 0 && jif.rate() > 2.0 * dp.rate();
+            let (verdict, evidence) = paired(&pairs, twice, ["DP + JIF", "DP"]);
             claims.push(Claim {
                 statement: "With 10 robot demos or fewer, DP + JIF succeeds more than twice as often as DP",
                 verdict,
@@ -128,20 +141,8 @@ pub fn check(config: &SweepConfig, cells: &BTreeMap<Cell, Tally>) -> Vec<Claim> 
             .filter_map(|&d| Some((d, *cells.get(&peg(true, d))?, *cells.get(&peg(false, d))?)))
             .collect();
         if !pairs.is_empty() {
-            let verdict = if pairs.iter().any(|&(_, touch, none)| separated_above(touch, none)) {
-                Verdict::Holds
-            } else if pairs.iter().any(|&(_, touch, none)| touch.rate() > none.rate()) {
-                Verdict::NotSeparated
-            } else {
-                Verdict::DoesNotHold
-            };
-            let evidence = pairs
-                .iter()
-                .map(|&(d, touch, none)| {
-                    format!("{d} demos: with touch {} against without {}", interval(touch), interval(none))
-                })
-                .collect::<Vec<_>>()
-                .join("; ");
+            let above = |touch: Tally, none: Tally| touch.rate() > none.rate();
+            let (verdict, evidence) = paired(&pairs, above, ["with touch", "without"]);
             claims.push(Claim { statement: "Touch helps DP + JIF on peg-in-hole", verdict, evidence });
         }
     }
@@ -150,11 +151,10 @@ pub fn check(config: &SweepConfig, cells: &BTreeMap<Cell, Tally>) -> Vec<Claim> 
         .methods
         .iter()
         .flat_map(|&m| {
-            let curve: Vec<(usize, Tally)> = cells
-                .iter()
-                .filter(|(c, _)| *c == &grasp(m, in_distribution, c.demos) && config.robot_demos.contains(&c.demos))
-                .map(|(c, t)| (c.demos, *t))
-                .collect();
+            let mut counts = config.robot_demos.clone();
+            counts.sort_unstable();
+            let curve: Vec<(usize, Tally)> =
+                counts.iter().filter_map(|&d| Some((d, *cells.get(&grasp(m, in_distribution, d))?))).collect();
             curve
                 .windows(2)
                 .filter(|w| w[1].1.rate() < w[0].1.rate())
