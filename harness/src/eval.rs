@@ -158,17 +158,8 @@ pub fn evaluate(plan: &EvalPlan, bar: &ProgressBar) -> Result<Vec<Trial>> {
     let threads = plan.threads.clamp(1, plan.trials as usize);
     let shares: Vec<Vec<u64>> =
         (0..threads).map(|t| (0..plan.trials).filter(|i| *i as usize % threads == t).collect()).collect();
-    let results: Vec<Result<Vec<Trial>>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = shares.iter().map(|share| scope.spawn(|| run_trials(plan, share, bar))).collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("an evaluation thread panicked"))))
-            .collect()
-    });
-    let mut rows = Vec::new();
-    for result in results {
-        rows.extend(result?);
-    }
+    let mut rows: Vec<Trial> =
+        crate::workers::on_own_pools(threads, |t| run_trials(plan, &shares[t], bar))?.into_iter().flatten().collect();
     rows.sort_by_key(|r| r.trial);
     Ok(rows)
 }

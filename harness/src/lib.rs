@@ -11,6 +11,7 @@ mod progress;
 mod scene;
 mod sweep;
 mod train;
+mod workers;
 
 use clap::{Parser, Subcommand};
 use std::ffi::OsString;

@@ -158,26 +158,19 @@ fn make_side_by_side<T: Sync>(
     let next = AtomicUsize::new(0);
     let failed = AtomicBool::new(false);
     let workers = workers.clamp(1, items.len().max(1));
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let work = || -> Result<()> {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads((cores / workers).max(1)).build()?;
+    crate::workers::on_own_pools(workers, |_| -> Result<()> {
         while !failed.load(Ordering::SeqCst) {
             let Some(artifact) = items.get(next.fetch_add(1, Ordering::SeqCst)) else { break };
             bar.set_message(label(artifact));
-            if let Err(error) = pool.install(|| make(artifact)) {
+            if let Err(error) = make(artifact) {
                 failed.store(true, Ordering::SeqCst);
                 return Err(error);
             }
             bar.inc(1);
         }
         Ok(())
-    };
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..workers).map(|_| scope.spawn(work)).collect();
-        handles
-            .into_iter()
-            .try_for_each(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a sweep worker panicked"))))
-    })
+    })?;
+    Ok(())
 }
 
 fn read_cell(path: &Path) -> Option<CellResult> {
