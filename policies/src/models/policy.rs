@@ -232,6 +232,24 @@ impl DiffusionPolicy {
     /// Samples a normalised action chunk [B, K, action_dim] with DDIM from the EMA weights. The
     /// starting noise is `noise` when given (for deterministic tests), else drawn from `rng`.
     pub fn sample(&self, cond: &Tensor, noise: Option<Tensor>, rng: &mut Rng) -> Result<Tensor> {
+        self.sample_with(&self.ema_unet, cond, noise, rng)
+    }
+
+    /// The EMA U-Net over its weights as plain tensors: it follows every EMA update but records no
+    /// graph, so its convolutions take the direct kernel rather than keeping patches for a
+    /// backward that never comes. Its values match [`Self::ema_unet`]'s up to rounding.
+    pub fn ema_unet_without_graph(&self) -> Result<ConditionalUnet1d> {
+        ConditionalUnet1d::new(&self.config.unet(), self.ema_params.read_only()?)
+    }
+
+    /// [`Self::sample`] through `unet` (the EMA U-Net or [`Self::ema_unet_without_graph`]).
+    pub fn sample_with(
+        &self,
+        unet: &ConditionalUnet1d,
+        cond: &Tensor,
+        noise: Option<Tensor>,
+        rng: &mut Rng,
+    ) -> Result<Tensor> {
         let b = cond.dim(0)?;
         let shape = (b, self.config.action_horizon, self.config.action_dim);
         let mut x = match noise {
@@ -239,7 +257,7 @@ impl DiffusionPolicy {
             None => rng.normal_tensor(shape, 0.0, 1.0, cond.device())?,
         };
         for t in self.schedule.inference_timesteps() {
-            let eps = self.ema_unet.forward(&x, &vec![t; b], cond)?;
+            let eps = unet.forward(&x, &vec![t; b], cond)?;
             x = self.schedule.ddim_step(&x, &eps, t)?;
         }
         Ok(x)
@@ -249,6 +267,7 @@ impl DiffusionPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::collections::BTreeMap;
 
     #[test]
     fn normalizer_maps_the_range_to_minus_one_one_and_back() {
@@ -270,5 +289,31 @@ mod tests {
         assert_eq!(config.ema_decay(u64::MAX / 2), 0.9999);
         assert!(PolicyConfig { actions_executed: 17, ..config.clone() }.validate().is_err());
         assert!(PolicyConfig { action_horizon: 6, ..config }.validate().is_err(), "6 does not halve twice");
+    }
+
+    #[test]
+    fn the_ema_unet_without_graph_samples_what_the_ema_unet_does_and_follows_its_updates() -> Result<()> {
+        let dev = Device::Cpu;
+        let config = PolicyConfig::small(4, 2);
+        let policy = DiffusionPolicy::new(config.clone(), 3, &dev)?;
+        let view = policy.ema_unet_without_graph()?;
+        let mut rng = Rng::new(5);
+        let cond = policy.condition(&rng.normal_tensor((3, config.obs_horizon, 4), 0.0, 1.0, &dev)?, &[0, 0, 0])?;
+        let noise = rng.normal_tensor((3, config.action_horizon, 2), 0.0, 1.0, &dev)?;
+        let worst =
+            |a: &Tensor, b: &Tensor| -> Result<f32> { Ok((a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?) };
+        let sample = |unet: &ConditionalUnet1d| policy.sample_with(unet, &cond, Some(noise.clone()), &mut Rng::new(0));
+        let (tracked, plain) = (sample(&policy.ema_unet)?, sample(&view)?);
+        assert!(!plain.track_op(), "the view recorded a graph");
+        assert!(worst(&tracked, &plain)? < 1e-4, "the view samples other actions");
+        // Move the trained weights and fold them in: the view reads the updated EMA weights.
+        let moved: BTreeMap<String, Tensor> =
+            policy.params.tensors()?.into_iter().map(|(n, t)| Ok((n, (t + 0.05)?))).collect::<Result<_>>()?;
+        policy.params.load_tensors(&moved)?;
+        policy.update_ema(1000)?;
+        let (tracked_after, plain_after) = (sample(&policy.ema_unet)?, sample(&view)?);
+        assert!(worst(&plain, &plain_after)? > 1e-3, "the view did not follow the EMA update");
+        assert!(worst(&tracked_after, &plain_after)? < 1e-4);
+        Ok(())
     }
 }

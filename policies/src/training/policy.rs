@@ -441,6 +441,8 @@ pub fn train_policy(
     };
 
     let (h, k) = (c.obs_horizon, c.action_horizon);
+    // Validation scores the EMA weights without recording a graph (the trained policy is the same).
+    let validation_unet = policy.ema_unet_without_graph()?;
     let mut last_validation = None;
     while optimizer.step_count() < config.schedule.steps && !plateau.reached() {
         let step = optimizer.step_count();
@@ -508,7 +510,8 @@ pub fn train_policy(
                 Some(cond) => cond.clone(),
                 None => ema_features.condition(&policy, demos, &config.stats, &set.obs_frames, &set.tasks)?,
             };
-            let scores = set.score(&policy, &cond.detach(), targets, &demos.actions, &config.stats.action)?;
+            let scores =
+                set.score(&policy, &validation_unet, &cond.detach(), targets, &demos.actions, &config.stats.action)?;
             if !scores.action_mse.is_finite() {
                 return Err(PolicyError::NonFinite { step: row.step, what: "the validation action error".into() });
             }

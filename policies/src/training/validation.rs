@@ -3,6 +3,7 @@
 //! of their open-loop action error.
 
 use crate::models::policy::{DiffusionPolicy, Normalizer};
+use crate::models::unet::ConditionalUnet1d;
 use crate::rng::Rng;
 use crate::{PolicyError, Result};
 use candle_core::Tensor;
@@ -158,16 +159,19 @@ impl ValidationSet {
     pub fn score(
         &self,
         policy: &DiffusionPolicy,
+        unet: &ConditionalUnet1d,
         cond: &Tensor,
         actions: &Tensor,
         raw: &[Vec<f32>],
         norm: &Normalizer,
     ) -> Result<ValidationScores> {
         let noisy = policy.schedule.add_noise(actions, &self.loss_noise, &self.timesteps)?;
-        let predicted = policy.ema_unet.forward(&noisy, &self.timesteps, cond)?;
+        let predicted = unet.forward(&noisy, &self.timesteps, cond)?;
         let loss = f64::from((predicted - &self.loss_noise)?.sqr()?.mean_all()?.to_scalar::<f32>()?);
         let executed = policy.config.actions_executed;
-        let sampled = policy.sample(cond, Some(self.sample_noise.clone()), &mut Rng::new(0))?.narrow(1, 0, executed)?;
+        let sampled = policy
+            .sample_with(unet, cond, Some(self.sample_noise.clone()), &mut Rng::new(0))?
+            .narrow(1, 0, executed)?;
         let action_mse =
             f64::from((&sampled - actions.narrow(1, 0, executed)?)?.sqr()?.mean_all()?.to_scalar::<f32>()?);
         let sampled = norm.denormalize(&sampled)?.to_vec3::<f32>()?;
