@@ -284,8 +284,22 @@ impl Plan {
             object: in_distribution,
             demos: config.generalization_demos,
         };
+        // The learned representations of the grasp comparison; the probe runs when there is one.
+        let mut probed = Probes::default();
+        for &method in &config.methods {
+            let cell = in_table(method);
+            match method {
+                Method::DpJif | Method::DpTcl => {
+                    if let Some(EncoderChoice::Pretrained(id)) = encoders.get(&cell) {
+                        probed.encoders.push((method.label().trim_start_matches("DP + ").to_owned(), id.clone()));
+                    }
+                }
+                Method::Dp => probed.policies.push(("DP's CNNs".to_owned(), policies[&cell].clone())),
+                Method::DpState => {}
+            }
+        }
         let mut probes = None;
-        if config.probe_demos > 0 {
+        if config.probe_demos > 0 && !(probed.encoders.is_empty() && probed.policies.is_empty()) {
             let set = demos_from(
                 SeedDomain::Validation,
                 DemoStyle::Teleop,
@@ -293,20 +307,7 @@ impl Plan {
                 vec![in_distribution],
                 config.probe_demos,
             );
-            let mut probed = Probes { data: add(set), ..Probes::default() };
-            for &method in &config.methods {
-                let cell = in_table(method);
-                match method {
-                    Method::DpJif | Method::DpTcl => {
-                        if let Some(EncoderChoice::Pretrained(id)) = encoders.get(&cell) {
-                            probed.encoders.push((method.label().trim_start_matches("DP + ").to_owned(), id.clone()));
-                        }
-                    }
-                    Method::Dp => probed.policies.push(("DP's CNNs".to_owned(), policies[&cell].clone())),
-                    Method::DpState => {}
-                }
-            }
-            probes = Some(probed);
+            probes = Some(Probes { data: add(set), ..probed });
         }
         Self { cells: cells.into_iter().collect(), artifacts, policies, human_grasp, latent_encoder, probes }
     }
@@ -419,6 +420,15 @@ mod tests {
         assert!(!trained_on.contains(&&probes.data), "no encoder or policy is made from the probe's data");
         let names: Vec<&str> = probes.encoders.iter().chain(&probes.policies).map(|(n, _)| n.as_str()).collect();
         assert_eq!(names, ["TCL", "JIF", "DP's CNNs"]);
-        assert!(Plan::new(&SweepConfig { probe_demos: 0, ..config }).probes().is_none());
+        assert!(Plan::new(&SweepConfig { probe_demos: 0, ..config.clone() }).probes().is_none());
+        // The oracle alone has nothing learned to probe: no probe, and no probe dataset.
+        let oracle = Plan::new(&SweepConfig { methods: vec![Method::DpState], ..config });
+        assert!(oracle.probes().is_none());
+        assert!(
+            !oracle
+                .artifacts
+                .values()
+                .any(|a| matches!(a, Artifact::Demos(d) if d.seed_domain == SeedDomain::Validation))
+        );
     }
 }
