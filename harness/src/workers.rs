@@ -40,8 +40,8 @@ mod tests {
 
     #[test]
     fn every_thread_is_served_even_from_a_one_thread_pool() -> Result<()> {
-        // The command's own situation: running on the only worker of a pool, with threads that
-        // split their work with rayon. Without pools of their own they would wait forever.
+        // Called from the only worker of a pool, as the command is: every thread's rayon work is
+        // done and comes back in order (tests/threads.rs runs the binary's own case).
         let outer = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
         let sums = outer
             .install(|| on_own_pools(3, |i| Ok((0..1000u64).into_par_iter().map(|x| x * i as u64).sum::<u64>())))?;
