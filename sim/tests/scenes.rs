@@ -99,3 +99,44 @@ fn resets_place_objects_across_the_workspace_with_any_yaw() {
     assert!(spread(&xs) > 0.1, "x spread {}", spread(&xs));
     assert!(spread(&yaws) > 5.0, "yaw spread {}", spread(&yaws));
 }
+
+/// Steps towards `target` (TCP x, y, z in metres) with the gripper at `gripper` until within 2 mm.
+fn drive_to(env: &mut sim::Env, target: [f64; 3], gripper: f64) {
+    for _ in 0..60 {
+        let at = env.observe().expect("observe").proprio.position;
+        let [dx, dy, dz] = [0, 1, 2].map(|i| target[i] - at[i]);
+        if dx.abs().max(dy.abs()).max(dz.abs()) < 0.002 {
+            return;
+        }
+        env.step(&Action { dx, dy, dz, gripper, ..Action::default() }).expect("step");
+    }
+}
+
+#[test]
+fn a_pushed_object_comes_to_rest_on_the_table() {
+    // A frictionless roll carried a nudged screwdriver off the table; real objects stop.
+    let mut env = common::physics_only_env();
+    for &object in Task::Grasp.objects() {
+        env.reset(Task::Grasp, object, Embodiment::Robot, 3).expect("reset");
+        let (com, yaw) = env.object_pose().expect("pose");
+        // Across the object's long axis, through its centre of mass, fingertips 4 mm above the table.
+        let across = [-yaw.sin(), yaw.cos()];
+        let from = |d: f64| [com[0] - d * across[0], com[1] - d * across[1]];
+        let [x, y] = from(0.09);
+        drive_to(&mut env, [x, y, 0.1], 1.0);
+        drive_to(&mut env, [x, y, 0.022], 1.0);
+        let [x, y] = from(-0.03);
+        drive_to(&mut env, [x, y, 0.022], 1.0);
+        drive_to(&mut env, [x, y, 0.15], 1.0);
+        let (pushed, _) = env.object_pose().expect("pose");
+        common::repeat(&mut env, Action { gripper: 1.0, ..Action::default() }, 20);
+        let (rest, _) = env.object_pose().expect("pose");
+        let distance = |a: [f64; 3], b: [f64; 3]| (a[0] - b[0]).hypot(a[1] - b[1]);
+        assert!(distance(pushed, com) > 0.01, "{object}: the push moved it only {:.3} m", distance(pushed, com));
+        assert!(
+            distance(rest, pushed) < 0.01,
+            "{object}: rolled on {:.3} m in the two seconds after the push, to {rest:?}",
+            distance(rest, pushed)
+        );
+    }
+}
