@@ -63,6 +63,10 @@ pub struct TrainArgs {
     /// early.
     #[arg(long, default_value_t = ValidationConfig::default().patience)]
     patience: u64,
+    /// Leave out the training windows that hold a grasp the demo let go of and tried again, so
+    /// that the policy learns the recovery from a miss but not the miss (docs/training.md).
+    #[arg(long)]
+    skip_failed_grasps: bool,
     #[arg(long, default_value_t = 64)]
     batch: usize,
     #[arg(long, default_value_t = 1e-3)]
@@ -179,6 +183,8 @@ pub struct TrainPlan {
     /// The dataset's last episodes held out for validation.
     pub validation_episodes: usize,
     pub patience: u64,
+    /// Leave out the training windows that hold a grasp the demo let go of and tried again.
+    pub skip_failed_grasps: bool,
     pub batch: usize,
     pub lr: f64,
     pub seed: u64,
@@ -354,6 +360,7 @@ fn train(plan: &TrainPlan, dataset: &Dataset, label: &str) -> Result<TrainSummar
         },
         optimizer: policies::training::optim::AdamWConfig { lr: plan.lr, ..Default::default() },
         validation: ValidationConfig { patience: plan.patience, ..ValidationConfig::default() },
+        skip_failed_grasps: plan.skip_failed_grasps,
     };
     config.validate()?;
     let bar = crate::progress::bar(config.schedule.steps, label, "per_sec");
@@ -425,6 +432,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         },
         validation_episodes: args.val_episodes,
         patience: args.patience,
+        skip_failed_grasps: args.skip_failed_grasps,
         batch: args.batch,
         lr: args.lr,
         seed: args.seed,

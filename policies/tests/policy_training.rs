@@ -11,7 +11,7 @@ use policies::models::policy::PolicyConfig;
 use policies::params::Params;
 use policies::runner::PolicyRunner;
 use policies::training::checkpoint;
-use policies::training::policy::sample_window;
+use policies::training::policy::{failed_grasp_frames, sample_window, window_starts};
 use policies::training::validation::ValidationConfig;
 use policies::training::{Demos, FrameSource, Schedule, TrainConfig, train_policy};
 use std::collections::BTreeMap;
@@ -88,6 +88,7 @@ fn config(encoder: EncoderSetup, frames: &dyn FrameSource) -> TrainConfig {
         schedule: Schedule { steps: 6, batch_size: 4, warmup_steps: 2, seed: 11, checkpoint_every: 2 },
         optimizer: policies::training::optim::AdamWConfig { lr: 1e-3, ..Default::default() },
         validation: ValidationConfig { every: 2, windows: 8, ..ValidationConfig::default() },
+        skip_failed_grasps: true,
     }
 }
 
@@ -118,8 +119,9 @@ fn weights(path: &Path) -> BTreeMap<String, Vec<f32>> {
 fn windows_pad_with_the_first_frame_and_the_last_action() {
     let mut rng = policies::rng::Rng::new(3);
     let episodes = [(0, 5), (5, 3)];
+    let starts = [(0..5).collect(), (0..3).collect()];
     for _ in 0..200 {
-        let (episode, obs, actions) = sample_window(&episodes, 3, 4, &mut rng);
+        let (episode, obs, actions) = sample_window(&episodes, &starts, 3, 4, &mut rng);
         let (start, len) = episodes[episode];
         assert_eq!((obs.len(), actions.len()), (3, 4));
         assert!(obs.iter().chain(&actions).all(|&i| i >= start && i < start + len));
@@ -128,6 +130,45 @@ fn windows_pad_with_the_first_frame_and_the_last_action() {
         assert!(obs.windows(2).all(|w| w[1] == w[0] || w[1] == w[0] + 1));
         assert!(actions.windows(2).all(|w| w[1] == w[0] + 1 || w[1] == start + len - 1));
     }
+}
+
+/// Action rows with the given gripper closures (the other components zero).
+fn grips(closures: &[f32]) -> Vec<Vec<f32>> {
+    closures.iter().map(|&g| vec![0.0, 0.0, 0.0, 0.0, g]).collect()
+}
+
+#[test]
+fn a_grasp_let_go_and_tried_again_is_failed_and_the_last_grasp_or_a_release_is_not() {
+    // Closes at 2-3, opens, closes again at 6 until the end: the first grasp failed.
+    let retried = grips(&[0.0, 0.0, 1.0, 0.8, 0.0, 0.0, 1.0, 1.0]);
+    assert_eq!(failed_grasp_frames(&retried), [false, false, true, true, false, false, false, false]);
+    // A grasp and then a release (as when a peg is let go in its hole): nothing failed.
+    let released = grips(&[0.0, 1.0, 1.0, 1.0, 0.0, 0.0]);
+    assert!(failed_grasp_frames(&released).iter().all(|&f| !f));
+    // Two misses before the grasp.
+    let twice = grips(&[1.0, 0.0, 1.0, 0.0, 1.0]);
+    assert_eq!(failed_grasp_frames(&twice), [true, false, true, false, false]);
+}
+
+#[test]
+fn windows_holding_a_failed_grasp_are_never_sampled_when_skipped() {
+    let mut actions = grips(&[0.0; 6]);
+    actions.extend(grips(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0]));
+    let episodes = [(0, 6), (6, 10)];
+    let k = 3;
+    let all = window_starts(&episodes, &actions, k, false);
+    assert_eq!(all, [(0..6).collect::<Vec<_>>(), (0..10).collect()]);
+    let skipped = window_starts(&episodes, &actions, k, true);
+    // Frame 3 of the second episode is the failed grasp: windows starting at 1, 2 and 3 hold it.
+    assert_eq!(skipped, [(0..6).collect::<Vec<_>>(), vec![0, 4, 5, 6, 7, 8, 9]]);
+    let mut rng = policies::rng::Rng::new(5);
+    let mut seen = std::collections::BTreeSet::new();
+    for _ in 0..500 {
+        let (_, _, window) = sample_window(&episodes, &skipped, 2, k, &mut rng);
+        assert!(!window.contains(&9), "a window holds the failed grasp: {window:?}");
+        seen.insert(window[0]);
+    }
+    assert_eq!(seen.len(), 6 + 7, "every allowed start is drawn: {seen:?}");
 }
 
 #[test]

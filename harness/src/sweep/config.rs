@@ -131,6 +131,9 @@ pub struct SweepConfig {
     /// Validations in a row without a better action error that end a policy's training; 0 trains
     /// the whole budget.
     pub patience: u64,
+    /// Leave out of policy training the windows that hold a grasp the demo let go of and tried
+    /// again, so that policies learn the recovery and not the miss.
+    pub skip_failed_grasps: bool,
     pub train_batch: usize,
     pub train_lr: f64,
     /// Rollout GIFs kept per cell.

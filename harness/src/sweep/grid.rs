@@ -66,6 +66,8 @@ pub struct PolicyKey {
     /// The robot dataset's last episodes, held out for validation.
     pub validation_episodes: usize,
     pub patience: u64,
+    #[serde(default)]
+    pub skip_failed_grasps: bool,
     pub batch: usize,
     pub lr: f64,
     pub seed: u64,
@@ -270,6 +272,7 @@ impl Plan {
                 },
                 validation_episodes: config.validation_demos,
                 patience: config.patience,
+                skip_failed_grasps: config.skip_failed_grasps,
                 batch: config.train_batch,
                 lr: config.train_lr,
                 seed: config.seed,

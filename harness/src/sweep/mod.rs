@@ -132,6 +132,7 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 budget: p.budget,
                 validation_episodes: p.validation_episodes,
                 patience: p.patience,
+                skip_failed_grasps: p.skip_failed_grasps,
                 batch: p.batch,
                 lr: p.lr,
                 seed: p.seed,

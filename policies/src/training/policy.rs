@@ -36,6 +36,11 @@ pub struct TrainConfig {
     pub optimizer: AdamWConfig,
     /// Scoring on the validation episodes and the plateau rule that may end training early.
     pub validation: ValidationConfig,
+    /// Leave out the training windows whose action chunk holds a failed grasp (see
+    /// [`window_starts`]), so that the policy learns the recovery from a miss but not the miss.
+    /// Absent from the configs of version 0.7 and before, which imitated every window.
+    #[serde(default)]
+    pub skip_failed_grasps: bool,
 }
 
 impl TrainConfig {
@@ -145,18 +150,61 @@ impl Demos<'_> {
     }
 }
 
+/// Gripper closure at or above which an action counts as closing (closure runs from 0, open, to 1).
+const CLOSED: f32 = 0.5;
+
+/// The frames of an episode's actions that belong to a failed grasp: from a closing of the gripper
+/// until it opens again, for every closing that is followed by another later in the episode (the
+/// operator let go and tried again). The last grasp, and a final release, are never failed.
+/// `actions` are one episode's rows, the gripper closure last.
+pub fn failed_grasp_frames(actions: &[Vec<f32>]) -> Vec<bool> {
+    let closed: Vec<bool> = actions.iter().map(|a| a.last().is_some_and(|&g| g >= CLOSED)).collect();
+    let onsets: Vec<usize> = (0..closed.len()).filter(|&t| closed[t] && (t == 0 || !closed[t - 1])).collect();
+    let mut failed = vec![false; actions.len()];
+    for &onset in onsets.iter().rev().skip(1) {
+        for t in (onset..closed.len()).take_while(|&t| closed[t]) {
+            failed[t] = true;
+        }
+    }
+    failed
+}
+
+/// Per episode, the frames a training window may start at: all of them, or with
+/// `skip_failed_grasps` those whose K action steps (clamped to the episode, as
+/// [`sample_window`] takes them) hold no frame of a failed grasp.
+pub fn window_starts(
+    episodes: &[(usize, usize)],
+    actions: &[Vec<f32>],
+    k: usize,
+    skip_failed_grasps: bool,
+) -> Vec<Vec<usize>> {
+    episodes
+        .iter()
+        .map(|&(start, len)| {
+            if !skip_failed_grasps {
+                return (0..len).collect();
+            }
+            let failed = failed_grasp_frames(&actions[start..start + len]);
+            (0..len).filter(|&t| (t..t + k).all(|j| !failed[j.min(len - 1)])).collect()
+        })
+        .collect()
+}
+
 /// One training sample's frames: the observation steps t-H+1..t (repeating the first frame before
 /// the demo starts) and the action steps t..t+K-1 (repeating the last action after it ends), as in
-/// Diffusion Policy's sequence sampler.
+/// Diffusion Policy's sequence sampler. The episode is drawn uniformly among those with a start in
+/// `starts` (see [`window_starts`]), then t uniformly among its starts.
 pub fn sample_window(
     episodes: &[(usize, usize)],
+    starts: &[Vec<usize>],
     h: usize,
     k: usize,
     rng: &mut Rng,
 ) -> (usize, Vec<usize>, Vec<usize>) {
-    let episode = rng.below(episodes.len());
+    let usable: Vec<usize> = (0..episodes.len()).filter(|&e| !starts[e].is_empty()).collect();
+    let episode = usable[rng.below(usable.len())];
     let (start, len) = episodes[episode];
-    let t = rng.below(len);
+    let t = starts[episode][rng.below(starts[episode].len())];
     let obs = (0..h).map(|i| start + (t + i + 1).saturating_sub(h)).collect();
     let actions = (0..k).map(|j| start + (t + j).min(len - 1)).collect();
     (episode, obs, actions)
@@ -441,6 +489,10 @@ pub fn train_policy(
     };
 
     let (h, k) = (c.obs_horizon, c.action_horizon);
+    let starts = window_starts(&demos.episodes, &demos.actions, k, config.skip_failed_grasps);
+    if starts.iter().all(Vec::is_empty) {
+        return Err(PolicyError::Config("every training window holds a failed grasp".into()));
+    }
     // Validation scores the EMA weights without recording a graph (the trained policy is the same).
     let validation_unet = policy.ema_unet_without_graph()?;
     let mut last_validation = None;
@@ -450,7 +502,7 @@ pub fn train_policy(
         optimizer.set_lr(lr);
         let (mut obs_frames, mut action_frames, mut tasks) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..config.schedule.batch_size {
-            let (episode, obs, actions) = sample_window(&demos.episodes, h, k, &mut rng);
+            let (episode, obs, actions) = sample_window(&demos.episodes, &starts, h, k, &mut rng);
             obs_frames.extend(obs);
             action_frames.extend(actions);
             tasks.push(demos.tasks[episode]);
