@@ -108,6 +108,25 @@ fn teleop_actions_replayed_open_loop_reproduce_the_success() {
 }
 
 #[test]
+fn teleop_operators_hold_still_at_the_grasp_before_closing() {
+    let mut env = physics_only_env();
+    for &object in Task::Grasp.objects() {
+        for seed in 0..3 {
+            let demo = record_demo(&mut env, Task::Grasp, object, DemoStyle::Teleop, seed).expect("demo");
+            let actions: Vec<_> = demo.frames.iter().map(|f| f.action.expect("teleop action")).collect();
+            let close = actions.iter().position(|a| a.gripper > 0.5).expect("a closing");
+            // The step before the closing commands no movement with the fingers still open.
+            let held = actions[close - 1];
+            let movement = (held.dx.powi(2) + held.dy.powi(2) + held.dz.powi(2)).sqrt();
+            assert!(
+                held.gripper < 0.5 && movement < 1e-9 && held.dyaw.abs() < 1e-9,
+                "{object} seed {seed}: {held:?} before closing"
+            );
+        }
+    }
+}
+
+#[test]
 fn retried_grasps_close_open_and_close_again_and_still_succeed() {
     let mut env = physics_only_env();
     let always = DemoOptions { retry_share: 1.0 };

@@ -37,11 +37,17 @@ impl Demonstrator<'_> {
         if self.move_to(grasp, phases[0])? {
             return Ok(true);
         }
-        if self.style == DemoStyle::Human && self.rng.random_bool(0.4) {
-            for _ in 0..self.rng.random_range(1..=3) {
-                if self.step_towards(grasp, phases[0])? {
-                    return Ok(true); // a hesitation before closing
-                }
+        // People sometimes hesitate before closing. An operator always settles on the grasp pose
+        // and holds it for a step or more before closing, so that a policy closing a little
+        // early closes on the grasp and not above it.
+        let pause = match self.style {
+            DemoStyle::Human if self.rng.random_bool(0.4) => self.rng.random_range(1..=3),
+            DemoStyle::Human => 0,
+            DemoStyle::Teleop => self.rng.random_range(2..=4),
+        };
+        for _ in 0..pause {
+            if self.step_towards(grasp, phases[0])? {
+                return Ok(true);
             }
         }
         if self.set_gripper(1.0, phases[1])? {
