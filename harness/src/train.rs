@@ -63,10 +63,11 @@ pub struct TrainArgs {
     /// early.
     #[arg(long, default_value_t = ValidationConfig::default().patience)]
     patience: u64,
-    /// Leave out the training windows that hold a grasp the demo let go of and tried again, so
-    /// that the policy learns the recovery from a miss but not the miss (docs/training.md).
+    /// Imitate every training window, also those that hold a grasp the demo let go of and tried
+    /// again; by default they are left out, so that the policy learns the recovery from a miss
+    /// but not the miss (docs/training.md).
     #[arg(long)]
-    skip_failed_grasps: bool,
+    keep_failed_grasps: bool,
     #[arg(long, default_value_t = 64)]
     batch: usize,
     #[arg(long, default_value_t = 1e-3)]
@@ -432,7 +433,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         },
         validation_episodes: args.val_episodes,
         patience: args.patience,
-        skip_failed_grasps: args.skip_failed_grasps,
+        skip_failed_grasps: !args.keep_failed_grasps,
         batch: args.batch,
         lr: args.lr,
         seed: args.seed,
