@@ -11,7 +11,7 @@ use policies::models::policy::PolicyConfig;
 use policies::params::Params;
 use policies::runner::PolicyRunner;
 use policies::training::checkpoint;
-use policies::training::policy::{failed_grasp_frames, sample_window, window_starts};
+use policies::training::policy::{WindowSampler, failed_grasp_frames, window_starts};
 use policies::training::validation::ValidationConfig;
 use policies::training::{Demos, FrameSource, Schedule, TrainConfig, train_policy};
 use std::collections::BTreeMap;
@@ -119,9 +119,9 @@ fn weights(path: &Path) -> BTreeMap<String, Vec<f32>> {
 fn windows_pad_with_the_first_frame_and_the_last_action() {
     let mut rng = policies::rng::Rng::new(3);
     let episodes = [(0, 5), (5, 3)];
-    let starts = [(0..5).collect(), (0..3).collect()];
+    let windows = WindowSampler::new(&episodes, vec![(0..5).collect(), (0..3).collect()], 3, 4).expect("windows");
     for _ in 0..200 {
-        let (episode, obs, actions) = sample_window(&episodes, &starts, 3, 4, &mut rng);
+        let (episode, obs, actions) = windows.sample(&mut rng);
         let (start, len) = episodes[episode];
         assert_eq!((obs.len(), actions.len()), (3, 4));
         assert!(obs.iter().chain(&actions).all(|&i| i >= start && i < start + len));
@@ -162,13 +162,19 @@ fn windows_holding_a_failed_grasp_are_never_sampled_when_skipped() {
     // Frame 3 of the second episode is the failed grasp: windows starting at 1, 2 and 3 hold it.
     assert_eq!(skipped, [(0..6).collect::<Vec<_>>(), vec![0, 4, 5, 6, 7, 8, 9]]);
     let mut rng = policies::rng::Rng::new(5);
+    let windows = WindowSampler::new(&episodes, skipped, 2, k).expect("windows");
     let mut seen = std::collections::BTreeSet::new();
     for _ in 0..500 {
-        let (_, _, window) = sample_window(&episodes, &skipped, 2, k, &mut rng);
+        let (_, _, window) = windows.sample(&mut rng);
         assert!(!window.contains(&9), "a window holds the failed grasp: {window:?}");
         seen.insert(window[0]);
     }
     assert_eq!(seen.len(), 6 + 7, "every allowed start is drawn: {seen:?}");
+    // Episodes without an allowed start are never drawn; none at all is an error.
+    let windows = WindowSampler::new(&episodes, vec![vec![], vec![4]], 2, k).expect("windows");
+    assert!((0..50).all(|_| windows.sample(&mut rng).0 == 1));
+    let none = WindowSampler::new(&episodes, vec![vec![], vec![]], 2, k);
+    assert!(matches!(none, Err(policies::PolicyError::Config(_))), "{none:?}");
 }
 
 #[test]

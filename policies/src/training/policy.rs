@@ -171,7 +171,7 @@ pub fn failed_grasp_frames(actions: &[Vec<f32>]) -> Vec<bool> {
 
 /// Per episode, the frames a training window may start at: all of them, or with
 /// `skip_failed_grasps` those whose K action steps (clamped to the episode, as
-/// [`sample_window`] takes them) hold no frame of a failed grasp.
+/// [`WindowSampler::sample`] takes them) hold no frame of a failed grasp.
 pub fn window_starts(
     episodes: &[(usize, usize)],
     actions: &[Vec<f32>],
@@ -190,24 +190,48 @@ pub fn window_starts(
         .collect()
 }
 
-/// One training sample's frames: the observation steps t-H+1..t (repeating the first frame before
-/// the demo starts) and the action steps t..t+K-1 (repeating the last action after it ends), as in
-/// Diffusion Policy's sequence sampler. The episode is drawn uniformly among those with a start in
-/// `starts` (see [`window_starts`]), then t uniformly among its starts.
-pub fn sample_window(
-    episodes: &[(usize, usize)],
-    starts: &[Vec<usize>],
-    h: usize,
-    k: usize,
-    rng: &mut Rng,
-) -> (usize, Vec<usize>, Vec<usize>) {
-    let usable: Vec<usize> = (0..episodes.len()).filter(|&e| !starts[e].is_empty()).collect();
-    let episode = usable[rng.below(usable.len())];
-    let (start, len) = episodes[episode];
-    let t = starts[episode][rng.below(starts[episode].len())];
-    let obs = (0..h).map(|i| start + (t + i + 1).saturating_sub(h)).collect();
-    let actions = (0..k).map(|j| start + (t + j).min(len - 1)).collect();
-    (episode, obs, actions)
+/// Draws training windows from a set of demos: built once from each episode's allowed starts (see
+/// [`window_starts`]), it keeps the episodes that have one.
+#[derive(Debug, Clone)]
+pub struct WindowSampler<'a> {
+    episodes: &'a [(usize, usize)],
+    starts: Vec<Vec<usize>>,
+    usable: Vec<usize>,
+    obs_horizon: usize,
+    action_horizon: usize,
+}
+
+impl<'a> WindowSampler<'a> {
+    /// A sampler of `obs_horizon` observation and `action_horizon` action steps; an error when no
+    /// episode has an allowed start.
+    pub fn new(
+        episodes: &'a [(usize, usize)],
+        starts: Vec<Vec<usize>>,
+        obs_horizon: usize,
+        action_horizon: usize,
+    ) -> Result<Self> {
+        let usable: Vec<usize> =
+            (0..episodes.len()).filter(|&e| starts.get(e).is_some_and(|s| !s.is_empty())).collect();
+        if usable.is_empty() {
+            return Err(PolicyError::Config("every training window holds a failed grasp".into()));
+        }
+        Ok(Self { episodes, starts, usable, obs_horizon, action_horizon })
+    }
+
+    /// One training sample's frames: the observation steps t-H+1..t (repeating the first frame
+    /// before the demo starts) and the action steps t..t+K-1 (repeating the last action after it
+    /// ends), as in Diffusion Policy's sequence sampler. The episode is drawn uniformly among those
+    /// with an allowed start, then t uniformly among its starts.
+    pub fn sample(&self, rng: &mut Rng) -> (usize, Vec<usize>, Vec<usize>) {
+        let (h, k) = (self.obs_horizon, self.action_horizon);
+        let episode = self.usable[rng.below(self.usable.len())];
+        let (start, len) = self.episodes[episode];
+        let starts = &self.starts[episode];
+        let t = starts[rng.below(starts.len())];
+        let obs = (0..h).map(|i| start + (t + i + 1).saturating_sub(h)).collect();
+        let actions = (0..k).map(|j| start + (t + j).min(len - 1)).collect();
+        (episode, obs, actions)
+    }
 }
 
 /// Rows of `rows` at `indices`, normalised, as a [B, steps, dim] tensor.
@@ -490,9 +514,7 @@ pub fn train_policy(
 
     let (h, k) = (c.obs_horizon, c.action_horizon);
     let starts = window_starts(&demos.episodes, &demos.actions, k, config.skip_failed_grasps);
-    if starts.iter().all(Vec::is_empty) {
-        return Err(PolicyError::Config("every training window holds a failed grasp".into()));
-    }
+    let windows = WindowSampler::new(&demos.episodes, starts, h, k)?;
     // Validation scores the EMA weights without recording a graph (the trained policy is the same).
     let validation_unet = policy.ema_unet_without_graph()?;
     let mut last_validation = None;
@@ -502,7 +524,7 @@ pub fn train_policy(
         optimizer.set_lr(lr);
         let (mut obs_frames, mut action_frames, mut tasks) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..config.schedule.batch_size {
-            let (episode, obs, actions) = sample_window(&demos.episodes, &starts, h, k, &mut rng);
+            let (episode, obs, actions) = windows.sample(&mut rng);
             obs_frames.extend(obs);
             action_frames.extend(actions);
             tasks.push(demos.tasks[episode]);
