@@ -322,6 +322,8 @@ mod tests {
             )
         );
         let paper = SweepConfig::preset(Preset::Paper).expect("paper");
+        // The quick preset's cells are scored at 100 trials; the paper preset keeps the paper's 15.
+        assert_eq!((quick.trials, paper.trials), (100, 15));
         assert_eq!(paper.threads, std::thread::available_parallelism().map_or(2, |n| n.get()), "0 = every core");
         let config = SweepConfig::from_toml("preset = \"smoke\"\ntrials = 4\nrobot_demos = [1, 2]\n", Preset::Quick)
             .expect("parse");
