@@ -190,6 +190,16 @@ pub fn window_starts(
         .collect()
 }
 
+/// The frames of the window at step `t` of the episode whose frames are `start..start + len`: the
+/// observation steps t-H+1..t (repeating the first frame before the demo starts) and the action
+/// steps t..t+K-1 (repeating the last action after it ends), as in Diffusion Policy's sequence
+/// sampler.
+pub fn window_frames(start: usize, len: usize, t: usize, h: usize, k: usize) -> (Vec<usize>, Vec<usize>) {
+    let obs = (0..h).map(|i| start + (t + i + 1).saturating_sub(h)).collect();
+    let actions = (0..k).map(|j| start + (t + j).min(len - 1)).collect();
+    (obs, actions)
+}
+
 /// Draws training windows from a set of demos: built once from each episode's allowed starts (see
 /// [`window_starts`]), it keeps the episodes that have one.
 #[derive(Debug, Clone)]
@@ -218,18 +228,14 @@ impl<'a> WindowSampler<'a> {
         Ok(Self { episodes, starts, usable, obs_horizon, action_horizon })
     }
 
-    /// One training sample's frames: the observation steps t-H+1..t (repeating the first frame
-    /// before the demo starts) and the action steps t..t+K-1 (repeating the last action after it
-    /// ends), as in Diffusion Policy's sequence sampler. The episode is drawn uniformly among those
-    /// with an allowed start, then t uniformly among its starts.
+    /// One training sample: its episode and [`window_frames`]. The episode is drawn uniformly
+    /// among those with an allowed start, then t uniformly among its starts.
     pub fn sample(&self, rng: &mut Rng) -> (usize, Vec<usize>, Vec<usize>) {
-        let (h, k) = (self.obs_horizon, self.action_horizon);
         let episode = self.usable[rng.below(self.usable.len())];
         let (start, len) = self.episodes[episode];
         let starts = &self.starts[episode];
         let t = starts[rng.below(starts.len())];
-        let obs = (0..h).map(|i| start + (t + i + 1).saturating_sub(h)).collect();
-        let actions = (0..k).map(|j| start + (t + j).min(len - 1)).collect();
+        let (obs, actions) = window_frames(start, len, t, self.obs_horizon, self.action_horizon);
         (episode, obs, actions)
     }
 }

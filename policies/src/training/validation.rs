@@ -5,6 +5,7 @@
 use crate::models::policy::{DiffusionPolicy, Normalizer};
 use crate::models::unet::ConditionalUnet1d;
 use crate::rng::Rng;
+use crate::training::policy::window_frames;
 use crate::{PolicyError, Result};
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
@@ -136,9 +137,9 @@ impl ValidationSet {
                 episode += 1;
             }
             let (start, len) = episodes[episode];
-            let t = at;
-            obs_frames.extend((0..h).map(|j| start + (t + j + 1).saturating_sub(h)));
-            action_frames.extend((0..k).map(|j| start + (t + j).min(len - 1)));
+            let (obs, actions) = window_frames(start, len, at, h, k);
+            obs_frames.extend(obs);
+            action_frames.extend(actions);
             window_tasks.push(tasks.get(episode).copied().unwrap_or(0));
         }
         let device = policy.params.device();
