@@ -4,8 +4,16 @@
 
 use std::path::{Path, PathBuf};
 
-const INPUTS: [&str; 7] =
-    ["../scenarios/src", "../sim/src", "../datasets/src", "../policies/src", "src", "../assets", "../Cargo.lock"];
+const INPUTS: [&str; 8] = [
+    "../scenarios/src",
+    "../sim/src",
+    "../datasets/src",
+    "../kernels/src",
+    "../policies/src",
+    "src",
+    "../assets",
+    "../Cargo.lock",
+];
 
 fn files(path: &Path, out: &mut Vec<PathBuf>) {
     if path.is_dir() {

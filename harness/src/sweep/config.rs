@@ -1,7 +1,7 @@
 //! What a sweep runs: presets sized for CI, for this 2-core machine and for the paper, overridden
 //! field by field from a TOML file and validated before any work starts.
 
-use crate::choices::{JifObjective, ModelSize};
+use crate::choices::{EncoderTraining, JifObjective, ModelSize};
 use anyhow::{Result, bail};
 use clap::ValueEnum;
 use scenarios::{ActionTargets, Object, Task};
@@ -117,6 +117,9 @@ pub struct SweepConfig {
     /// Teleop demos of the in-distribution object, from validation-domain scenes, that the probe
     /// reads (a third held out for scoring); 0 probes nothing.
     pub probe_demos: usize,
+    /// `frozen` pre-trained encoders (policies on their cached latents) or `fine_tuned` with the
+    /// policy, for JIF and TCL alike.
+    pub encoder_training: EncoderTraining,
     /// What the policies predict: `absolute` end-effector targets or the recorded `delta`s.
     pub action_targets: ActionTargets,
     /// Passes over the training frames of a policy on cached latents or state.

@@ -2,7 +2,7 @@
 //! need, each named by a hash of everything that decides its content.
 
 use super::config::{Method, SweepConfig};
-use crate::choices::{EncoderChoice, JifObjective, ModelSize};
+use crate::choices::{EncoderChoice, EncoderTraining, JifObjective, ModelSize};
 use crate::demos::DemoSet;
 use crate::train::Budget;
 use anyhow::{Context, Result};
@@ -58,6 +58,9 @@ pub struct PolicyKey {
     pub label: String,
     /// The encoder artifact's id when pre-trained.
     pub encoder: EncoderChoice<String>,
+    /// Whether a pre-trained encoder trains with the policy.
+    #[serde(default)]
+    pub fine_tune: bool,
     pub data: String,
     pub demos: usize,
     pub tactile: bool,
@@ -255,18 +258,23 @@ impl Plan {
         let latent_encoder =
             config.methods.contains(&Method::DpJif).then(|| encoder(PretrainMethod::Jif, &human_grasp, false));
         let mut policies = BTreeMap::new();
+        let end_to_end = Budget::Epochs { epochs: config.end_to_end_epochs, max_steps: config.end_to_end_steps };
         for cell in &cells {
             let data = if cell.task == Task::Peg { &robot_peg } else { &robot_grasp };
+            let pretrained = matches!(encoders[cell], EncoderChoice::Pretrained(_));
+            let fine_tune = pretrained && config.encoder_training == EncoderTraining::FineTuned;
             let touch = if cell.tactile { " + touch" } else { "" };
             let key = PolicyKey {
                 label: format!("{}{touch} {} x{}", cell.method.label(), cell.task, cell.demos),
                 encoder: encoders[cell].clone(),
+                fine_tune,
                 data: data.clone(),
                 demos: cell.demos,
                 tactile: cell.tactile,
                 action_targets: config.action_targets,
-                budget: if cell.method == Method::Dp {
-                    Budget::Epochs { epochs: config.end_to_end_epochs, max_steps: config.end_to_end_steps }
+                // A step that trains CNNs costs several of one on cached latents.
+                budget: if cell.method == Method::Dp || fine_tune {
+                    end_to_end
                 } else {
                     Budget::Epochs { epochs: config.train_epochs, max_steps: config.train_steps }
                 },
@@ -294,7 +302,12 @@ impl Plan {
             match method {
                 Method::DpJif | Method::DpTcl => {
                     if let Some(EncoderChoice::Pretrained(id)) = encoders.get(&cell) {
-                        probed.encoders.push((method.label().trim_start_matches("DP + ").to_owned(), id.clone()));
+                        let name = method.label().trim_start_matches("DP + ");
+                        probed.encoders.push((name.to_owned(), id.clone()));
+                        // What the policy ended with, beside what pre-training gave it.
+                        if config.encoder_training == EncoderTraining::FineTuned {
+                            probed.policies.push((format!("{name}, fine-tuned"), policies[&cell].clone()));
+                        }
                     }
                 }
                 Method::Dp => probed.policies.push(("DP's CNNs".to_owned(), policies[&cell].clone())),
@@ -380,6 +393,26 @@ mod tests {
         let cached = Budget::Epochs { epochs: config.train_epochs, max_steps: config.train_steps };
         assert_eq!(budget(Method::DpJif), cached);
         assert_eq!(budget(Method::DpState), cached);
+        // Fine-tuned encoders train at the end-to-end budget; the other methods' policies are the
+        // same artifacts either way.
+        let tuned = Plan::new(&SweepConfig { encoder_training: EncoderTraining::FineTuned, ..config.clone() });
+        let key_of = |plan: &Plan, method| {
+            let cell = Cell { method, tactile: false, task: Task::Grasp, object: Object::Eggplant, demos: 50 };
+            match plan.artifact(&plan.policy_of(&cell)) {
+                Ok(Artifact::Policy(key)) => key.clone(),
+                other => panic!("{method} has no policy: {other:?}"),
+            }
+        };
+        for method in [Method::DpJif, Method::DpTcl] {
+            let (frozen, fine_tuned) = (key_of(&plan, method), key_of(&tuned, method));
+            assert_eq!((frozen.fine_tune, frozen.budget), (false, cached));
+            assert_eq!((fine_tuned.fine_tune, fine_tuned.budget), (true, end_to_end));
+            assert_eq!(frozen.encoder, fine_tuned.encoder, "the same pre-trained encoder");
+        }
+        for method in [Method::Dp, Method::DpState] {
+            assert_eq!(key_of(&plan, method), key_of(&tuned, method));
+            assert!(!key_of(&tuned, method).fine_tune);
+        }
         let cell = plan.cells.iter().find(|c| c.method == Method::DpJif).expect("a DP + JIF cell");
         let lineage = plan.lineage(&plan.policy_of(cell)).expect("lineage");
         // Every artifact comes after the artifacts it is made from.
@@ -405,6 +438,41 @@ mod tests {
     }
 
     #[test]
+    fn the_code_fingerprint_covers_every_crate_that_makes_artifacts() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let manifest = |dir: &str| -> toml::Table {
+            let text = std::fs::read_to_string(root.join(dir).join("Cargo.toml")).expect("Cargo.toml");
+            toml::from_str(&text).expect("parses")
+        };
+        let workspace = manifest(".");
+        let members: Vec<String> = workspace["workspace"]["members"]
+            .as_array()
+            .expect("members")
+            .iter()
+            .filter_map(|m| m.as_str().map(str::to_owned))
+            .collect();
+        // The workspace crates the harness runs, found through each one's dependencies.
+        let mut used = vec!["harness".to_owned()];
+        let mut i = 0;
+        while let Some(name) = used.get(i).cloned() {
+            if let Some(deps) = manifest(&name).get("dependencies").and_then(|d| d.as_table()) {
+                for dep in deps.keys().filter(|d| members.contains(d)) {
+                    if !used.contains(dep) {
+                        used.push(dep.clone());
+                    }
+                }
+            }
+            i += 1;
+        }
+        let build = std::fs::read_to_string(root.join("harness/build.rs")).expect("build.rs");
+        // `reports` only computes statistics of result rows; it makes no artifact.
+        for name in used.iter().filter(|n| !["harness", "reports"].contains(&n.as_str())) {
+            assert!(build.contains(&format!("\"../{name}/src\"")), "build.rs does not fingerprint {name}");
+        }
+        assert!(used.iter().any(|n| n == "kernels"), "found through policies: {used:?}");
+    }
+
+    #[test]
     fn the_probe_reads_validation_scenes_that_nothing_trains_on() {
         let config = SweepConfig::preset(Preset::Quick).expect("quick");
         let plan = Plan::new(&config);
@@ -423,6 +491,10 @@ mod tests {
         assert!(!trained_on.contains(&&probes.data), "no encoder or policy is made from the probe's data");
         let names: Vec<&str> = probes.encoders.iter().chain(&probes.policies).map(|(n, _)| n.as_str()).collect();
         assert_eq!(names, ["TCL", "JIF", "DP's CNNs"]);
+        let tuned = Plan::new(&SweepConfig { encoder_training: EncoderTraining::FineTuned, ..config.clone() });
+        let probes = tuned.probes().expect("probes");
+        let names: Vec<&str> = probes.encoders.iter().chain(&probes.policies).map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["TCL", "JIF", "DP's CNNs", "TCL, fine-tuned", "JIF, fine-tuned"]);
         assert!(Plan::new(&SweepConfig { probe_demos: 0, ..config.clone() }).probes().is_none());
         // The oracle alone has nothing learned to probe: no probe, and no probe dataset.
         let oracle = Plan::new(&SweepConfig { methods: vec![Method::DpState], ..config });

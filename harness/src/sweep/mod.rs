@@ -124,7 +124,7 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 data: plan.artifact(&p.data)?.dir(cache),
                 demos: p.demos,
                 encoder,
-                fine_tune: false,
+                fine_tune: p.fine_tune,
                 init_weights: None,
                 model: p.model,
                 tactile: p.tactile,

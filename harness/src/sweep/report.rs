@@ -325,6 +325,11 @@ fn report_md(
         std::env::var("CANDLE_NUM_THREADS").unwrap_or_else(|_| "unset".into()),
         std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into())
     );
+    let encoders = match config.encoder_training {
+        crate::choices::EncoderTraining::Frozen => "frozen: their policies train on cached, standardised latents",
+        crate::choices::EncoderTraining::FineTuned => "fine-tuned with their policies, at the DP baseline's budget",
+    };
+    let _ = writeln!(md, "Pre-trained encoders (JIF, TCL) are {encoders}.\n");
     if !missing.is_empty() {
         let _ = writeln!(md, "**Missing cells** ({}): {}\n", missing.len(), missing.join(", "));
     }
