@@ -337,6 +337,23 @@ mod tests {
     }
 
     #[test]
+    fn every_config_file_validates() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+        let mut files: Vec<_> = std::fs::read_dir(&dir).expect("configs/").map(|e| e.expect("entry").path()).collect();
+        files.sort();
+        assert!(files.len() >= 5, "{files:?}");
+        for file in files {
+            let text = std::fs::read_to_string(&file).expect("read");
+            let config = SweepConfig::from_toml(&text, Preset::Quick).expect("parses");
+            config.validate().unwrap_or_else(|e| panic!("{}: {e}", file.display()));
+        }
+        let text = std::fs::read_to_string(dir.join("fine_tuned.toml")).expect("read");
+        let tuned = SweepConfig::from_toml(&text, Preset::Quick).expect("parses");
+        let quick = SweepConfig::preset(Preset::Quick).expect("quick");
+        assert_eq!(tuned, SweepConfig { encoder_training: EncoderTraining::FineTuned, ..quick });
+    }
+
+    #[test]
     fn bad_configs_name_what_is_wrong() {
         let err = |text: &str| {
             SweepConfig::from_toml(text, Preset::Smoke).and_then(|c| c.validate()).expect_err(text).to_string()
