@@ -261,8 +261,8 @@ impl Plan {
         let end_to_end = Budget::Epochs { epochs: config.end_to_end_epochs, max_steps: config.end_to_end_steps };
         for cell in &cells {
             let data = if cell.task == Task::Peg { &robot_peg } else { &robot_grasp };
-            let pretrained = matches!(encoders[cell], EncoderChoice::Pretrained(_));
-            let fine_tune = pretrained && config.encoder_training == EncoderTraining::FineTuned;
+            let fine_tune =
+                encoders[cell].pretrained().is_some() && config.encoder_training == EncoderTraining::FineTuned;
             let touch = if cell.tactile { " + touch" } else { "" };
             let key = PolicyKey {
                 label: format!("{}{touch} {} x{}", cell.method.label(), cell.task, cell.demos),

@@ -5,6 +5,7 @@ use super::config::{Method, SweepConfig};
 use super::grid::{Cell, Plan};
 use super::plots::{Panel, Series, write_figure};
 use super::{CellResult, Timings};
+use crate::choices::EncoderTraining;
 use crate::eval::Trial;
 use anyhow::{Context, Result, bail};
 use reports::Tally;
@@ -326,8 +327,8 @@ fn report_md(
         std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into())
     );
     let encoders = match config.encoder_training {
-        crate::choices::EncoderTraining::Frozen => "frozen: their policies train on cached, standardised latents",
-        crate::choices::EncoderTraining::FineTuned => "fine-tuned with their policies, at the DP baseline's budget",
+        EncoderTraining::Frozen => "frozen: their policies train on cached, standardised latents",
+        EncoderTraining::FineTuned => "fine-tuned with their policies, at the DP baseline's budget",
     };
     let _ = writeln!(md, "Pre-trained encoders (JIF, TCL) are {encoders}.\n");
     if !missing.is_empty() {
