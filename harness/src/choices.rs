@@ -80,11 +80,10 @@ impl std::str::FromStr for EncoderChoice {
 
 /// Whether a pre-trained encoder stays as pre-training left it while its policy trains, or trains
 /// with the policy (the DP baseline's CNNs always do).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum EncoderTraining {
     /// Policies train on the encoder's cached, standardised latents.
-    #[default]
     Frozen,
     /// The encoder trains with the policy, at the DP baseline's end-to-end budget.
     FineTuned,

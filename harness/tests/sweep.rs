@@ -64,7 +64,10 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     assert!(summary.contains("dp_jif,1,peg,peg,2,"), "{summary}");
     let report = read(&straight.join("report.md"));
     assert!(report.contains("68.8%") && report.contains("## Wall time per stage"), "{report}");
-    assert!(report.contains("Pre-trained encoders (JIF, TCL) are frozen"), "the default: {report}");
+    assert!(
+        report.contains("Pre-trained encoders (JIF, TCL) are fine-tuned with their policies"),
+        "the default: {report}"
+    );
     // The probe table: the references, both encoders and the DP baseline's CNNs, a row each.
     for name in ["| pixels (PCA 64) |", "| random encoder |", "| JIF |", "| TCL |"] {
         assert!(report.contains(name), "the probe table has a row {name}: {report}");
@@ -185,30 +188,45 @@ fn the_learning_check_fails_on_an_under_trained_policy() {
 }
 
 #[test]
-fn fine_tuned_encoders_train_with_their_policies_and_are_probed_beside_the_pre_trained_ones() {
+fn encoders_are_fine_tuned_with_their_policies_or_frozen_and_the_probe_reads_both() {
     let tmp = tempfile::tempdir().expect("dir");
-    let config = tmp.path().join("fine_tuned.toml");
-    let text = "preset = \"smoke\"\nmethods = [\"dp_jif\"]\nrobot_demos = [1]\nobjects = [\"eggplant\"]\n\
-                generalization_demos = 1\ntactile_ablation = false\nencoder_training = \"fine_tuned\"\n";
-    std::fs::write(&config, text).expect("write");
-    let (out, cache) = (tmp.path().join("out"), tmp.path().join("cache"));
-    let mut cmd = sweep(&out, &cache, &[]);
-    cmd.args(["--config", config.to_str().expect("utf-8")]);
-    succeeds(cmd);
-    let report = read(&out.join("report.md"));
-    assert!(report.contains("Pre-trained encoders (JIF, TCL) are fine-tuned with their policies"), "{report}");
-    let keys: Vec<serde_json::Value> = std::fs::read_dir(cache.join("policies"))
-        .expect("policies")
-        .map(|e| serde_json::from_str(&read(&e.expect("entry").path().join("key.json"))).expect("key"))
-        .collect();
-    assert_eq!(keys.len(), 1, "one policy");
-    assert_eq!(keys[0]["artifact"]["policy"]["fine_tune"], true, "{}", keys[0]);
-    // The policy's encoder is no longer the pre-trained one: its latents spread differently.
-    let probe: serde_json::Value = serde_json::from_str(&read(&out.join("probe/probe.json"))).expect("probe.json");
-    let spread = |name: &str| {
-        let rows = probe["results"].as_array().expect("rows");
-        let row = rows.iter().find(|r| r["name"] == name).unwrap_or_else(|| panic!("no row {name}: {probe}"));
-        row["spread"]["mean_std"].as_f64().expect("mean_std")
+    let run = |training: &str| {
+        let dir = tmp.path().join(training);
+        let config = tmp.path().join(format!("{training}.toml"));
+        let text = format!(
+            "preset = \"smoke\"\nmethods = [\"dp_jif\"]\nrobot_demos = [1]\nobjects = [\"eggplant\"]\n\
+             generalization_demos = 1\ntactile_ablation = false\nend_to_end_steps = 5\nencoder_training = \"{training}\"\n"
+        );
+        std::fs::write(&config, text).expect("write");
+        let (out, cache) = (dir.join("out"), dir.join("cache"));
+        let mut cmd = sweep(&out, &cache, &[]);
+        cmd.args(["--config", config.to_str().expect("utf-8")]);
+        succeeds(cmd);
+        let keys: Vec<serde_json::Value> = std::fs::read_dir(cache.join("policies"))
+            .expect("policies")
+            .map(|e| serde_json::from_str(&read(&e.expect("entry").path().join("key.json"))).expect("key"))
+            .collect();
+        assert_eq!(keys.len(), 1, "one policy");
+        let probe: serde_json::Value = serde_json::from_str(&read(&out.join("probe/probe.json"))).expect("probe.json");
+        (read(&out.join("report.md")), keys[0]["artifact"]["policy"].clone(), probe)
     };
-    assert_ne!(spread("JIF"), spread("JIF, fine-tuned"));
+    let spread = |probe: &serde_json::Value, name: &str| {
+        let rows = probe["results"].as_array().expect("rows");
+        rows.iter().find(|r| r["name"] == name).map(|row| row["spread"]["mean_std"].as_f64().expect("mean_std"))
+    };
+
+    let (report, policy, probe) = run("fine_tuned");
+    assert!(report.contains("Pre-trained encoders (JIF, TCL) are fine-tuned with their policies"), "{report}");
+    assert_eq!(policy["fine_tune"], true, "{policy}");
+    assert_eq!(policy["budget"]["epochs"]["max_steps"], 5, "the end-to-end budget: {policy}");
+    // The policy's encoder is no longer the pre-trained one: its latents spread differently.
+    let (pretrained, tuned) = (spread(&probe, "JIF"), spread(&probe, "JIF, fine-tuned"));
+    assert!(pretrained.is_some() && tuned.is_some() && pretrained != tuned, "{probe}");
+
+    let (report, policy, probe) = run("frozen");
+    assert!(report.contains("Pre-trained encoders (JIF, TCL) are frozen"), "{report}");
+    assert_eq!(policy["fine_tune"], false, "{policy}");
+    assert_eq!(policy["budget"]["epochs"]["max_steps"], 6, "the cached-latent budget: {policy}");
+    assert_eq!(spread(&probe, "JIF"), pretrained, "the same pre-trained encoder");
+    assert_eq!(spread(&probe, "JIF, fine-tuned"), None, "{probe}");
 }

@@ -117,8 +117,8 @@ pub struct SweepConfig {
     /// Teleop demos of the in-distribution object, from validation-domain scenes, that the probe
     /// reads (a third held out for scoring); 0 probes nothing.
     pub probe_demos: usize,
-    /// `frozen` pre-trained encoders (policies on their cached latents) or `fine_tuned` with the
-    /// policy, for JIF and TCL alike.
+    /// `fine_tuned`: pre-trained encoders train with their policies; `frozen`: the policies train
+    /// on their cached latents. For JIF and TCL alike.
     pub encoder_training: EncoderTraining,
     /// What the policies predict: `absolute` end-effector targets or the recorded `delta`s.
     pub action_targets: ActionTargets,
@@ -126,10 +126,10 @@ pub struct SweepConfig {
     pub train_epochs: u64,
     /// The most training steps of such a policy.
     pub train_steps: u64,
-    /// Passes over the training frames of the DP baseline, which trains its CNNs end to end: on
-    /// the CPU presets a step of it costs about ten of a policy on cached latents.
+    /// Passes over the training frames of a policy that trains its CNNs end to end (the DP
+    /// baseline's, and a fine-tuned encoder's): a step costs several of one on cached latents.
     pub end_to_end_epochs: u64,
-    /// The most training steps of the DP baseline.
+    /// The most training steps of such a policy.
     pub end_to_end_steps: u64,
     /// Validations in a row without a better action error that end a policy's training; 0 trains
     /// the whole budget.
@@ -347,10 +347,11 @@ mod tests {
             let config = SweepConfig::from_toml(&text, Preset::Quick).expect("parses");
             config.validate().unwrap_or_else(|e| panic!("{}: {e}", file.display()));
         }
-        let text = std::fs::read_to_string(dir.join("fine_tuned.toml")).expect("read");
-        let tuned = SweepConfig::from_toml(&text, Preset::Quick).expect("parses");
+        let text = std::fs::read_to_string(dir.join("frozen.toml")).expect("read");
+        let frozen = SweepConfig::from_toml(&text, Preset::Quick).expect("parses");
         let quick = SweepConfig::preset(Preset::Quick).expect("quick");
-        assert_eq!(tuned, SweepConfig { encoder_training: EncoderTraining::FineTuned, ..quick });
+        assert_eq!(quick.encoder_training, EncoderTraining::FineTuned, "chosen at validation states");
+        assert_eq!(frozen, SweepConfig { encoder_training: EncoderTraining::Frozen, ..quick });
     }
 
     #[test]

@@ -374,7 +374,8 @@ mod tests {
 
     #[test]
     fn cells_are_shared_between_figures_and_artifacts_change_with_their_config() {
-        let config = SweepConfig::preset(Preset::Quick).expect("quick");
+        let quick = SweepConfig::preset(Preset::Quick).expect("quick");
+        let config = SweepConfig { encoder_training: EncoderTraining::Frozen, ..quick };
         let plan = Plan::new(&config);
         // Curve: 4 methods (the oracle too) x 5 counts; table: 4 x 4 more objects; ablation: 2
         // tasks x 2 touch conditions x 1 count, less the grasp cell without touch in the curve.
@@ -474,7 +475,8 @@ mod tests {
 
     #[test]
     fn the_probe_reads_validation_scenes_that_nothing_trains_on() {
-        let config = SweepConfig::preset(Preset::Quick).expect("quick");
+        let quick = SweepConfig::preset(Preset::Quick).expect("quick");
+        let config = SweepConfig { encoder_training: EncoderTraining::Frozen, ..quick };
         let plan = Plan::new(&config);
         let probes = plan.probes().expect("the quick preset probes");
         match plan.artifact(&probes.data) {
