@@ -174,6 +174,47 @@ fn make_side_by_side<T: Sync>(
     Ok(())
 }
 
+/// How much longer an optimiser step is when the CNNs or the encoder train with the policy than
+/// on cached features or state, roughly (docs/sweep.md).
+const END_TO_END_STEP_COST: u64 = 5;
+
+/// Orders one stage's items by their expected work, longest first (ties in plan order), so that
+/// the last item a worker starts is a short one and the other workers do not wait idle for a long
+/// one at the end. The order changes no artifact: each one's result does not depend on when or
+/// beside what it was made.
+fn longest_first<T>(items: &mut Vec<T>, work: impl Fn(&T) -> Result<u64>) -> Result<()> {
+    let mut with_work =
+        items.drain(..).map(|item| Ok((std::cmp::Reverse(work(&item)?), item))).collect::<Result<Vec<_>>>()?;
+    with_work.sort_by_key(|(work, _)| *work);
+    items.extend(with_work.into_iter().map(|(_, item)| item));
+    Ok(())
+}
+
+/// The work of making `artifact`, nothing when it is complete: for a policy, in optimiser steps on
+/// cached features; for an encoder, in samples; for demos, in episodes (only artifacts of one stage
+/// are compared).
+fn expected_work(artifact: &Artifact, plan: &Plan, cache: &Path) -> Result<u64> {
+    if artifact.is_complete(cache) {
+        return Ok(0);
+    }
+    Ok(match artifact {
+        Artifact::Demos(set) => (set.per_object * set.objects.len()) as u64,
+        Artifact::Encoder(e) => e.steps * e.batch as u64,
+        Artifact::Policy(p) => {
+            // The policy trains on the dataset's first `demos` episodes (crate::train).
+            let data = plan.artifact(&p.data)?.dir(cache);
+            let dataset = datasets::Dataset::open(&data).with_context(|| format!("opening {}", data.display()))?;
+            policy_work(p, dataset.episodes().iter().take(p.demos).map(|e| e.length).sum())?
+        }
+    })
+}
+
+/// A policy's optimiser steps on `frames` training frames, weighted by what one step costs.
+fn policy_work(policy: &grid::PolicyKey, frames: usize) -> Result<u64> {
+    let end_to_end = policy.fine_tune || policy.encoder == EncoderChoice::None;
+    Ok(policy.budget.steps(frames, policy.batch)? * if end_to_end { END_TO_END_STEP_COST } else { 1 })
+}
+
 fn read_cell(path: &Path) -> Option<CellResult> {
     serde_json::from_slice(&std::fs::read(path).ok()?).ok()
 }
@@ -227,10 +268,11 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
         }
     }
     for (stage, kind) in [("demos", 0), ("pretrain", 1), ("train", 2)] {
-        let items: Vec<&&Artifact> = needed.iter().filter(|a| a.stage() == kind).collect();
+        let mut items: Vec<&Artifact> = needed.iter().copied().filter(|a| a.stage() == kind).collect();
         if items.is_empty() {
             continue;
         }
+        longest_first(&mut items, |a| expected_work(a, &plan, cache))?;
         let started = Instant::now();
         let stage_bar = bar(items.len() as u64, stage);
         // Demo generation spreads over the threads itself; encoders and policies are made side
@@ -393,5 +435,36 @@ mod tests {
         .expect_err("a failure");
         assert_eq!(error.to_string(), "item 3 failed");
         assert_eq!(started.into_inner().expect("lock"), vec![0, 1, 2, 3]);
+    }
+
+    #[test]
+    fn a_stage_starts_its_longest_work_first_and_keeps_the_plan_order_between_equals() {
+        let mut items = vec![("a", 3), ("b", 7), ("c", 3), ("d", 0), ("e", 9)];
+        longest_first(&mut items, |&(_, work)| Ok(work)).expect("ordered");
+        assert_eq!(items.iter().map(|(name, _)| *name).collect::<String>(), "ebacd");
+        let failed =
+            longest_first(&mut items, |&(name, _)| if name == "c" { bail!("no work for {name}") } else { Ok(1) });
+        assert_eq!(failed.expect_err("the error comes back").to_string(), "no work for c");
+    }
+
+    #[test]
+    fn an_end_to_end_step_weighs_more_than_a_step_on_cached_features() {
+        let quick = SweepConfig::preset(Preset::Quick).expect("quick");
+        let work = |config: &SweepConfig, cell: &str, frames: usize| -> u64 {
+            let plan = Plan::new(config);
+            let cell = plan.cells.iter().find(|c| c.id() == cell).expect("the cell is planned");
+            match plan.artifact(&plan.policy_of(cell)) {
+                Ok(Artifact::Policy(p)) => policy_work(p, frames).expect("work"),
+                other => panic!("not a policy: {other:?}"),
+            }
+        };
+        // 300 epochs of 1742 frames at batch 64 are 8166 steps: the oracle trains them all, the
+        // end-to-end DP baseline and fine-tuned JIF stop at their cap of 6000, each step dearer.
+        assert_eq!(work(&quick, "dp_state-notouch-grasp-eggplant-50", 1742), 8166);
+        assert_eq!(work(&quick, "dp-notouch-grasp-eggplant-50", 1742), 6000 * END_TO_END_STEP_COST);
+        assert_eq!(work(&quick, "dp_jif-notouch-grasp-eggplant-50", 1742), 6000 * END_TO_END_STEP_COST);
+        assert_eq!(work(&quick, "dp-notouch-grasp-eggplant-10", 348), 1632 * END_TO_END_STEP_COST);
+        let frozen = SweepConfig { encoder_training: crate::choices::EncoderTraining::Frozen, ..quick };
+        assert_eq!(work(&frozen, "dp_jif-notouch-grasp-eggplant-50", 1742), 8166);
     }
 }
