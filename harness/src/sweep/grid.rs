@@ -77,6 +77,19 @@ pub struct PolicyKey {
     pub model: ModelSize,
 }
 
+impl PolicyKey {
+    /// Whether its CNNs or its encoder train with the policy, each step dearer than one on cached
+    /// features or state.
+    pub fn trains_end_to_end(&self) -> bool {
+        trains_end_to_end(&self.encoder, self.fine_tune)
+    }
+}
+
+/// The DP baseline's CNNs always train with the policy; a pre-trained encoder when fine-tuned.
+fn trains_end_to_end(encoder: &EncoderChoice<String>, fine_tune: bool) -> bool {
+    fine_tune || *encoder == EncoderChoice::None
+}
+
 /// Something a cell needs, made once and cached under `<cache>/<kind>/<hash>`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -273,7 +286,7 @@ impl Plan {
                 tactile: cell.tactile,
                 action_targets: config.action_targets,
                 // A step that trains CNNs costs several of one on cached latents.
-                budget: if cell.method == Method::Dp || fine_tune {
+                budget: if trains_end_to_end(&encoders[cell], fine_tune) {
                     end_to_end
                 } else {
                     Budget::Epochs { epochs: config.train_epochs, max_steps: config.train_steps }

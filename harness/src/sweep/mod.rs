@@ -211,8 +211,7 @@ fn expected_work(artifact: &Artifact, plan: &Plan, cache: &Path) -> Result<u64> 
 
 /// A policy's optimiser steps on `frames` training frames, weighted by what one step costs.
 fn policy_work(policy: &grid::PolicyKey, frames: usize) -> Result<u64> {
-    let end_to_end = policy.fine_tune || policy.encoder == EncoderChoice::None;
-    Ok(policy.budget.steps(frames, policy.batch)? * if end_to_end { END_TO_END_STEP_COST } else { 1 })
+    Ok(policy.budget.steps(frames, policy.batch)? * if policy.trains_end_to_end() { END_TO_END_STEP_COST } else { 1 })
 }
 
 fn read_cell(path: &Path) -> Option<CellResult> {
