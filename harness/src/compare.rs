@@ -18,7 +18,8 @@ pub struct CompareArgs {
     alpha: f64,
 }
 
-/// Cells of a summary.csv by their key columns (method, tactile, task, object, demos).
+/// Cells of a summary.csv by their key columns (method, tactile, task, object, demos, training
+/// seed).
 fn read_summary(path: &Path) -> Result<BTreeMap<String, Tally>> {
     let file = if path.is_dir() { path.join("summary.csv") } else { path.to_owned() };
     let rows: Vec<(u64, SummaryRow)> =
@@ -51,18 +52,21 @@ pub fn run(args: CompareArgs) -> Result<()> {
     }
     let base = read_summary(&args.base)?;
     let new = read_summary(&args.new)?;
-    println!("{:<48} {:>9} {:>9} {:>8}  verdict", "cell (method,tactile,task,object,demos)", "base", "new", "p(drop)");
+    println!(
+        "{:<50} {:>9} {:>9} {:>8}  verdict",
+        "cell (method,tactile,task,object,demos,seed)", "base", "new", "p(drop)"
+    );
     let mut failures = Vec::new();
     for (key, b) in &base {
         let Some(n) = new.get(key) else {
-            println!("{key:<48} {:>9} {:>9} {:>8}  MISSING", format!("{}/{}", b.successes, b.trials), "-", "-");
+            println!("{key:<50} {:>9} {:>9} {:>8}  MISSING", format!("{}/{}", b.successes, b.trials), "-", "-");
             failures.push(format!("{key} is missing"));
             continue;
         };
         let p = drop_p_value(*b, *n);
         let verdict = if p < args.alpha { "DROP" } else { "ok" };
         println!(
-            "{key:<48} {:>9} {:>9} {p:>8.4}  {verdict}",
+            "{key:<50} {:>9} {:>9} {p:>8.4}  {verdict}",
             format!("{}/{}", b.successes, b.trials),
             format!("{}/{}", n.successes, n.trials)
         );
@@ -74,7 +78,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
         }
     }
     for key in new.keys().filter(|k| !base.contains_key(*k)) {
-        println!("{key:<48} {:>9} {:>9} {:>8}  new cell", "-", "", "");
+        println!("{key:<50} {:>9} {:>9} {:>8}  new cell", "-", "", "");
     }
     if !failures.is_empty() {
         bail!("{} regression(s) at alpha {}: {}", failures.len(), args.alpha, failures.join("; "));
@@ -106,13 +110,13 @@ mod tests {
             let (_dir, path) = summary(rows);
             read_summary(&path).expect_err("refused").to_string()
         };
-        let row = |s: u32, t: u32| format!("dp,0,grasp,eggplant,50,{s},{t},0.5,0.1,0.9");
+        let row = |s: u32, t: u32| format!("dp,0,grasp,eggplant,50,0,{s},{t},0.5,0.1,0.9");
         assert!(err(&[]).contains("holds no cells"));
-        assert!(err(&[&row(0, 0)]).contains("line 2: cell dp,0,grasp,eggplant,50 has no trials"));
+        assert!(err(&[&row(0, 0)]).contains("line 2: cell dp,0,grasp,eggplant,50,0 has no trials"));
         assert!(err(&[&row(16, 15)]).contains("has 16 successes in 15 trials"));
         assert!(
             err(&[&row(15, 15), &row(0, 15)])
-                .contains("line 3: cell dp,0,grasp,eggplant,50 appears again (first on line 2)")
+                .contains("line 3: cell dp,0,grasp,eggplant,50,0 appears again (first on line 2)")
         );
         let malformed = format!("{:#}", {
             let (_dir, path) = summary(&["dp,0,grasp"]);

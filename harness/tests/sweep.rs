@@ -59,7 +59,7 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     // table (4 methods x lego), the ablation (grasp and peg, with and without touch), shared cells
     // counted once.
     assert_eq!(trials.lines().count(), 1 + 16 * 2, "{trials}");
-    assert!(trials.lines().skip(1).all(|l| l.split(',').count() == 10), "{trials}");
+    assert!(trials.lines().skip(1).all(|l| l.split(',').count() == 11), "{trials}");
     let summary = read(&straight.join("summary.csv"));
     assert!(summary.contains("dp_jif,1,peg,peg,2,"), "{summary}");
     let report = read(&straight.join("report.md"));
@@ -130,19 +130,19 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     harness(&["compare", base, new]).expect("identical results pass");
     let planted = tmp.path().join("planted");
     std::fs::create_dir_all(&planted).expect("dir");
-    let strong = summary.replacen("dp_jif,0,grasp,eggplant,1,0,2,", "dp_jif,0,grasp,eggplant,1,15,15,", 1);
-    let weak = summary.replacen("dp_jif,0,grasp,eggplant,1,0,2,", "dp_jif,0,grasp,eggplant,1,3,15,", 1);
+    let strong = summary.replacen("dp_jif,0,grasp,eggplant,1,0,0,2,", "dp_jif,0,grasp,eggplant,1,0,15,15,", 1);
+    let weak = summary.replacen("dp_jif,0,grasp,eggplant,1,0,0,2,", "dp_jif,0,grasp,eggplant,1,0,3,15,", 1);
     assert_ne!(strong, summary, "the planted row exists");
     std::fs::write(planted.join("base.csv"), &strong).expect("write");
     std::fs::write(planted.join("new.csv"), &weak).expect("write");
     let p = |name: &str| planted.join(name).to_str().expect("utf-8").to_owned();
     let err = harness(&["compare", &p("base.csv"), &p("new.csv")]).expect_err("a drop from 15/15 to 3/15 fails");
-    assert!(err.contains("dp_jif,0,grasp,eggplant,1 dropped"), "{err}");
+    assert!(err.contains("dp_jif,0,grasp,eggplant,1,0 dropped"), "{err}");
     let missing: String =
         summary.lines().filter(|l| !l.starts_with("dp,0,grasp,lego")).map(|l| format!("{l}\n")).collect();
     std::fs::write(planted.join("missing.csv"), missing).expect("write");
     let err = harness(&["compare", base, &p("missing.csv")]).expect_err("a missing cell fails");
-    assert!(err.contains("dp,0,grasp,lego,3 is missing"), "{err}");
+    assert!(err.contains("dp,0,grasp,lego,3,0 is missing"), "{err}");
 }
 
 #[test]
@@ -229,4 +229,62 @@ fn encoders_are_fine_tuned_with_their_policies_or_frozen_and_the_probe_reads_bot
     assert_eq!(policy["budget"]["epochs"]["max_steps"], 6, "the cached-latent budget: {policy}");
     assert_eq!(spread(&probe, "JIF"), pretrained, "the same pre-trained encoder");
     assert_eq!(spread(&probe, "JIF, fine-tuned"), None, "{probe}");
+}
+
+#[test]
+fn training_seeds_retrain_each_cell_on_the_same_demos_and_the_report_pools_them() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let config = tmp.path().join("seeds.toml");
+    std::fs::write(
+        &config,
+        "preset = \"smoke\"\nmethods = [\"dp\", \"dp_jif\"]\nrobot_demos = [1]\nobjects = [\"eggplant\"]\n\
+         generalization_demos = 0\ntactile_ablation = false\nprobe_demos = 0\ntraining_seeds = 2\n",
+    )
+    .expect("write");
+    let (out, cache) = (tmp.path().join("out"), tmp.path().join("cache"));
+    let mut cmd = sweep(&out, &cache, &[]);
+    cmd.args(["--config", config.to_str().expect("utf-8")]);
+    succeeds(cmd);
+    let mut cells: Vec<String> = std::fs::read_dir(out.join("cells"))
+        .expect("cells")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    cells.sort();
+    assert_eq!(
+        cells,
+        [
+            "dp-notouch-grasp-eggplant-1-seed1.json",
+            "dp-notouch-grasp-eggplant-1.json",
+            "dp_jif-notouch-grasp-eggplant-1-seed1.json",
+            "dp_jif-notouch-grasp-eggplant-1.json"
+        ]
+    );
+    // Each seed trains its own encoder and policies, from the same demos.
+    let keys = |kind: &str| -> Vec<serde_json::Value> {
+        let mut keys: Vec<serde_json::Value> = std::fs::read_dir(cache.join(kind))
+            .expect(kind)
+            .map(|e| serde_json::from_str(&read(&e.expect("entry").path().join("key.json"))).expect("key"))
+            .collect();
+        keys.sort_by_key(|k| k.to_string());
+        keys
+    };
+    let encoders = keys("encoders");
+    let seeds: Vec<&serde_json::Value> = encoders.iter().map(|k| &k["artifact"]["encoder"]["seed"]).collect();
+    assert_eq!(encoders.len(), 2, "one JIF encoder per seed: {encoders:?}");
+    assert!(seeds.contains(&&serde_json::json!(0)) && seeds.contains(&&serde_json::json!(1)), "{seeds:?}");
+    assert_eq!(encoders[0]["artifact"]["encoder"]["data"], encoders[1]["artifact"]["encoder"]["data"]);
+    let policies = keys("policies");
+    assert_eq!(policies.len(), 4, "two methods x two seeds");
+    let data: Vec<&serde_json::Value> = policies.iter().map(|k| &k["artifact"]["policy"]["data"]).collect();
+    assert!(data.iter().all(|d| *d == data[0]), "the same robot demos: {data:?}");
+    // Both seeds in the summary; the report pools them and shows each; no object table.
+    let summary = read(&out.join("summary.csv"));
+    assert!(summary.starts_with("method,tactile,task,object,demos,training_seed,successes,trials,"), "{summary}");
+    assert!(summary.contains("\ndp,0,grasp,eggplant,1,0,") && summary.contains("\ndp,0,grasp,eggplant,1,1,"));
+    let report = read(&out.join("report.md"));
+    assert!(report.contains("2 cells, 2 trials each for each of 2 training seeds"), "{report}");
+    assert!(report.contains("## Training seeds") && report.contains("| cell | seed 0 | seed 1 | pooled |"), "{report}");
+    let row = report.lines().find(|l| l.starts_with("| DP, grasp eggplant, 1 demos |")).expect("DP's seed row");
+    assert!(row.contains("/4 ("), "pooled over 2 x 2 trials: {row}");
+    assert!(!out.join("generalization.md").exists() && !report.contains("Object generalization"), "{report}");
 }

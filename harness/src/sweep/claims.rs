@@ -77,7 +77,7 @@ fn paired(
 
 /// Every claim the sweep's cells can speak to, in the paper's order.
 pub fn check(config: &SweepConfig, cells: &BTreeMap<Cell, Tally>) -> Vec<Claim> {
-    let grasp = |method, object, demos| Cell { method, tactile: false, task: Task::Grasp, object, demos };
+    let grasp = |method, object, demos| Cell::new(method, false, Task::Grasp, object, demos);
     let in_distribution = config.objects[0];
     let has = |m| config.methods.contains(&m);
     let mut claims = Vec::new();
@@ -134,7 +134,7 @@ pub fn check(config: &SweepConfig, cells: &BTreeMap<Cell, Tally>) -> Vec<Claim> 
     }
 
     if config.tactile_ablation {
-        let peg = |tactile, demos| Cell { method: Method::DpJif, tactile, task: Task::Peg, object: Object::Peg, demos };
+        let peg = |tactile, demos| Cell::new(Method::DpJif, tactile, Task::Peg, Object::Peg, demos);
         let pairs: Vec<(usize, Tally, Tally)> = config
             .ablation_demos
             .iter()
@@ -204,7 +204,7 @@ mod tests {
     use crate::sweep::config::Preset;
 
     fn grasp(method: Method, object: Object, demos: usize) -> Cell {
-        Cell { method, tactile: false, task: Task::Grasp, object, demos }
+        Cell::new(method, false, Task::Grasp, object, demos)
     }
 
     fn verdict(claims: &[Claim], start: &str) -> Verdict {
@@ -223,7 +223,7 @@ mod tests {
             }
         }
         for tactile in [false, true] {
-            let cell = Cell { method: Method::DpJif, tactile, task: Task::Peg, object: Object::Peg, demos: 20 };
+            let cell = Cell::new(Method::DpJif, tactile, Task::Peg, Object::Peg, 20);
             cells.insert(cell, Tally::new(successes, 15));
         }
         cells
@@ -263,7 +263,7 @@ mod tests {
         assert!(claims.iter().any(|c| c.evidence == "on 2 of 5 objects at 50 demos (eggplant, screwdriver)"));
         // Touch: the same rate with and without does not hold; 12/15 against 2/15 holds.
         assert_eq!(verdict(&claims, "Touch"), Verdict::DoesNotHold);
-        let peg = |tactile| Cell { method: Method::DpJif, tactile, task: Task::Peg, object: Object::Peg, demos: 20 };
+        let peg = |tactile| Cell::new(Method::DpJif, tactile, Task::Peg, Object::Peg, 20);
         cells.insert(peg(true), Tally::new(12, 15));
         cells.insert(peg(false), Tally::new(2, 15));
         assert_eq!(verdict(&check(&config, &cells), "Touch"), Verdict::Holds);

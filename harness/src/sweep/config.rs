@@ -83,6 +83,10 @@ pub struct SweepConfig {
     pub preset: Preset,
     /// Base seed of demos, training and evaluation (each in its own seed domain).
     pub seed: u64,
+    /// Times each cell is trained: its encoder and policy with seeds `seed`, `seed + 1`, ... on
+    /// the same demos, each evaluated at the same states. The report pools a cell's seeds and
+    /// shows each.
+    pub training_seeds: u64,
     /// Side of the camera images, in pixels.
     pub image_size: usize,
     pub methods: Vec<Method>,
@@ -90,7 +94,8 @@ pub struct SweepConfig {
     pub human_demos_per_object: usize,
     /// Robot demo counts of the success-vs-demos curve (eggplant).
     pub robot_demos: Vec<usize>,
-    /// Robot demos of the policies evaluated on every object (the paper's Table I: 50).
+    /// Robot demos of the policies evaluated on every object (the paper's Table I: 50); 0 leaves
+    /// the table out.
     pub generalization_demos: usize,
     /// Objects of the generalization table; the first is the in-distribution object.
     pub objects: Vec<Object>,
@@ -193,7 +198,7 @@ impl SweepConfig {
         let positive = [
             ("image_size", self.image_size as u64),
             ("human_demos_per_object", self.human_demos_per_object as u64),
-            ("generalization_demos", self.generalization_demos as u64),
+            ("training_seeds", self.training_seeds),
             ("trials", self.trials),
             ("pretrain_steps", self.pretrain_steps),
             ("train_steps", self.train_steps),
@@ -265,6 +270,7 @@ impl SweepConfig {
             ("threads", self.threads as u64, crate::MAX_THREADS as u64),
             ("validation_demos", self.validation_demos as u64, 10_000),
             ("probe_demos", self.probe_demos as u64, 10_000),
+            ("training_seeds", self.training_seeds, 1_000),
         ];
         for (name, value, max) in bounded {
             if value > max {
@@ -374,5 +380,7 @@ mod tests {
         assert!(err("human_demos_per_object = 9223372036854775807").contains("human_demos_per_object"));
         assert!(err("robot_demos = [9223372036854775807]").contains("must be at most"));
         assert!(err("probe_demos = 3").contains("`probe_demos` 3 must be 0 (no probe) or at least 4"));
+        assert!(err("training_seeds = 0").contains("`training_seeds` must be at least 1"));
+        assert!(err("training_seeds = 1001").contains("`training_seeds` 1001 must be at most 1000"));
     }
 }

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 pub const CODE_FINGERPRINT: &str = env!("JIF_CODE_FINGERPRINT");
 
 /// One evaluation cell: a method's policy, with or without touch, trained on `demos` robot demos
-/// and evaluated on one task and object.
+/// with one of the config's training seeds and evaluated on one task and object.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 pub struct Cell {
     pub method: Method,
@@ -25,12 +25,32 @@ pub struct Cell {
     pub task: Task,
     pub object: Object,
     pub demos: usize,
+    /// Which training seed (0 to `training_seeds` - 1): its encoder and policy train with the
+    /// config's seed plus this. Left out of the files when 0, so that one seed's files read as
+    /// they always have.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub training_seed: u64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 impl Cell {
+    /// A cell of the first training seed.
+    pub fn new(method: Method, tactile: bool, task: Task, object: Object, demos: usize) -> Self {
+        Self { method, tactile, task, object, demos, training_seed: 0 }
+    }
+
     pub fn id(&self) -> String {
         let touch = if self.tactile { "touch" } else { "notouch" };
-        format!("{}-{touch}-{}-{}-{}", self.method, self.task, self.object, self.demos)
+        let seed = if self.training_seed == 0 { String::new() } else { format!("-seed{}", self.training_seed) };
+        format!("{}-{touch}-{}-{}-{}{seed}", self.method, self.task, self.object, self.demos)
+    }
+
+    /// The cell its training seeds are pooled under: the same one with the first seed.
+    pub fn pooled(&self) -> Self {
+        Self { training_seed: 0, ..self.clone() }
     }
 
     pub fn file_name(&self) -> String {
@@ -193,26 +213,30 @@ pub struct Probes {
 
 impl Plan {
     pub fn new(config: &SweepConfig) -> Self {
-        let mut cells = BTreeSet::new();
+        let mut first_seed = BTreeSet::new();
         let in_distribution = config.objects[0];
         for &method in &config.methods {
             for &demos in &config.robot_demos {
-                cells.insert(Cell { method, tactile: false, task: Task::Grasp, object: in_distribution, demos });
+                first_seed.insert(Cell::new(method, false, Task::Grasp, in_distribution, demos));
             }
-            for &object in &config.objects {
-                let demos = config.generalization_demos;
-                cells.insert(Cell { method, tactile: false, task: Task::Grasp, object, demos });
+            if config.generalization_demos > 0 {
+                for &object in &config.objects {
+                    first_seed.insert(Cell::new(method, false, Task::Grasp, object, config.generalization_demos));
+                }
             }
         }
         if config.tactile_ablation {
             for (task, object) in [(Task::Grasp, in_distribution), (Task::Peg, Object::Peg)] {
                 for tactile in [false, true] {
                     for &demos in &config.ablation_demos {
-                        cells.insert(Cell { method: Method::DpJif, tactile, task, object, demos });
+                        first_seed.insert(Cell::new(Method::DpJif, tactile, task, object, demos));
                     }
                 }
             }
         }
+        let cells: BTreeSet<Cell> = (0..config.training_seeds)
+            .flat_map(|training_seed| first_seed.iter().map(move |c| Cell { training_seed, ..c.clone() }))
+            .collect();
         let mut artifacts = BTreeMap::new();
         let mut add = |artifact: Artifact| {
             let hash = artifact.hash();
@@ -239,7 +263,7 @@ impl Plan {
         let robot = |task| config.robot_demos_needed(task) + config.validation_demos;
         let robot_grasp = add(demos(DemoStyle::Teleop, Task::Grasp, vec![in_distribution], robot(Task::Grasp)));
         let robot_peg = add(demos(DemoStyle::Teleop, Task::Peg, vec![Object::Peg], robot(Task::Peg)));
-        let mut encoder = |method: PretrainMethod, data: &String, tactile: bool| {
+        let mut encoder = |method: PretrainMethod, data: &String, tactile: bool, training_seed: u64| {
             add(Artifact::Encoder(EncoderKey {
                 method,
                 data: data.clone(),
@@ -247,7 +271,7 @@ impl Plan {
                 steps: config.pretrain_steps,
                 batch: config.pretrain_batch,
                 lr: config.pretrain_lr,
-                seed: config.seed,
+                seed: config.seed + training_seed,
                 model: config.model,
                 // TCL's encoder does not depend on it; one key for it either way.
                 objective: if method == PretrainMethod::Jif {
@@ -263,13 +287,17 @@ impl Plan {
             let choice = match cell.method {
                 Method::Dp => EncoderChoice::None,
                 Method::DpState => EncoderChoice::State,
-                Method::DpTcl => EncoderChoice::Pretrained(encoder(PretrainMethod::Tcl, human, cell.tactile)),
-                Method::DpJif => EncoderChoice::Pretrained(encoder(PretrainMethod::Jif, human, cell.tactile)),
+                Method::DpTcl => {
+                    EncoderChoice::Pretrained(encoder(PretrainMethod::Tcl, human, cell.tactile, cell.training_seed))
+                }
+                Method::DpJif => {
+                    EncoderChoice::Pretrained(encoder(PretrainMethod::Jif, human, cell.tactile, cell.training_seed))
+                }
             };
             encoders.insert(cell.clone(), choice);
         }
         let latent_encoder =
-            config.methods.contains(&Method::DpJif).then(|| encoder(PretrainMethod::Jif, &human_grasp, false));
+            config.methods.contains(&Method::DpJif).then(|| encoder(PretrainMethod::Jif, &human_grasp, false, 0));
         let mut policies = BTreeMap::new();
         let end_to_end = Budget::Epochs { epochs: config.end_to_end_epochs, max_steps: config.end_to_end_steps };
         for cell in &cells {
@@ -277,8 +305,9 @@ impl Plan {
             let fine_tune =
                 encoders[cell].pretrained().is_some() && config.encoder_training == EncoderTraining::FineTuned;
             let touch = if cell.tactile { " + touch" } else { "" };
+            let seed = if cell.training_seed == 0 { String::new() } else { format!(" seed {}", cell.training_seed) };
             let key = PolicyKey {
-                label: format!("{}{touch} {} x{}", cell.method.label(), cell.task, cell.demos),
+                label: format!("{}{touch} {} x{}{seed}", cell.method.label(), cell.task, cell.demos),
                 encoder: encoders[cell].clone(),
                 fine_tune,
                 data: data.clone(),
@@ -296,18 +325,17 @@ impl Plan {
                 skip_failed_grasps: config.skip_failed_grasps,
                 batch: config.train_batch,
                 lr: config.train_lr,
-                seed: config.seed,
+                seed: config.seed + cell.training_seed,
                 model: config.model,
             };
             policies.insert(cell.clone(), add(Artifact::Policy(key)));
         }
-        let in_table = |method| Cell {
-            method,
-            tactile: false,
-            task: Task::Grasp,
-            object: in_distribution,
-            demos: config.generalization_demos,
+        // The object table's policies, or the curve's most trained when there is no table.
+        let probed_demos = match config.generalization_demos {
+            0 => config.robot_demos.iter().copied().max().unwrap_or(1),
+            demos => demos,
         };
+        let in_table = |method| Cell::new(method, false, Task::Grasp, in_distribution, probed_demos);
         // The learned representations of the grasp comparison; the probe runs when there is one.
         let mut probed = Probes::default();
         for &method in &config.methods {
@@ -394,7 +422,7 @@ mod tests {
         // tasks x 2 touch conditions x 1 count, less the grasp cell without touch in the curve.
         assert_eq!(plan.cells.len(), 20 + 16 + 3);
         let of = |method| {
-            let cell = Cell { method, tactile: false, task: Task::Grasp, object: Object::Eggplant, demos: 50 };
+            let cell = Cell::new(method, false, Task::Grasp, Object::Eggplant, 50);
             plan.policy_of(&cell)
         };
         assert_ne!(of(Method::Dp), of(Method::DpState), "the oracle and DP, both without encoder, differ");
@@ -411,7 +439,7 @@ mod tests {
         // same artifacts either way.
         let tuned = Plan::new(&SweepConfig { encoder_training: EncoderTraining::FineTuned, ..config.clone() });
         let key_of = |plan: &Plan, method| {
-            let cell = Cell { method, tactile: false, task: Task::Grasp, object: Object::Eggplant, demos: 50 };
+            let cell = Cell::new(method, false, Task::Grasp, Object::Eggplant, 50);
             match plan.artifact(&plan.policy_of(&cell)) {
                 Ok(Artifact::Policy(key)) => key.clone(),
                 other => panic!("{method} has no policy: {other:?}"),
@@ -449,6 +477,51 @@ mod tests {
         assert!(CODE_FINGERPRINT.len() == 16 && CODE_FINGERPRINT.chars().all(|c| c.is_ascii_hexdigit()));
         let changed = Artifact::hash_of(&policy.key_json_of("0000000000000000"));
         assert_ne!(changed, policy.hash(), "changed code, same cache entry");
+    }
+
+    #[test]
+    fn each_training_seed_retrains_encoders_and_policies_on_the_same_demos() {
+        let quick = SweepConfig::preset(Preset::Quick).expect("quick");
+        let one = Plan::new(&quick);
+        let two = Plan::new(&SweepConfig { training_seeds: 2, ..quick.clone() });
+        assert_eq!(two.cells.len(), 2 * one.cells.len());
+        let key = |plan: &Plan, cell: &Cell| match plan.artifact(&plan.policy_of(cell)) {
+            Ok(Artifact::Policy(key)) => key.clone(),
+            other => panic!("{} has no policy: {other:?}", cell.id()),
+        };
+        for first in &one.cells {
+            assert_eq!(two.policy_of(first), one.policy_of(first), "the first seed is the one-seed sweep's");
+            let second = Cell { training_seed: 1, ..first.clone() };
+            assert_eq!(second.id(), format!("{}-seed1", first.id()));
+            let (a, b) = (key(&two, first), key(&two, &second));
+            assert_eq!((b.seed, &b.data, b.demos), (a.seed + 1, &a.data, a.demos), "{}", second.id());
+            match (&a.encoder, &b.encoder) {
+                (EncoderChoice::Pretrained(x), EncoderChoice::Pretrained(y)) => {
+                    let (Ok(Artifact::Encoder(x)), Ok(Artifact::Encoder(y))) = (two.artifact(x), two.artifact(y))
+                    else {
+                        panic!("not encoders")
+                    };
+                    assert_eq!(EncoderKey { seed: x.seed + 1, ..x.clone() }, *y, "only the seed differs");
+                }
+                (x, y) => assert_eq!(x, y),
+            }
+        }
+        // The probe and the latent figure read the first seed's artifacts.
+        assert_eq!(two.probes(), one.probes());
+        assert_eq!(two.latent_encoder(), one.latent_encoder());
+    }
+
+    #[test]
+    fn a_sweep_without_the_object_table_probes_its_curves_most_trained_policies() {
+        let quick = SweepConfig::preset(Preset::Quick).expect("quick");
+        let config =
+            SweepConfig { generalization_demos: 0, robot_demos: vec![5, 10], tactile_ablation: false, ..quick };
+        let plan = Plan::new(&config);
+        assert_eq!(plan.cells.len(), 4 * 2, "the curve alone");
+        assert!(plan.cells.iter().all(|c| c.object == Object::Eggplant));
+        let probes = plan.probes().expect("probes");
+        let dp = Cell::new(Method::Dp, false, Task::Grasp, Object::Eggplant, 10);
+        assert!(probes.policies.contains(&("DP's CNNs".to_owned(), plan.policy_of(&dp))), "{probes:?}");
     }
 
     #[test]

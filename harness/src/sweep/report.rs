@@ -33,6 +33,8 @@ pub struct CellTrial {
     pub task: Task,
     pub object: Object,
     pub demos: usize,
+    /// Which of the config's training seeds trained the policy (0 = the first).
+    pub training_seed: u64,
     pub trial: u64,
     pub seed: u64,
     #[serde(with = "scenarios::zero_one")]
@@ -43,13 +45,14 @@ pub struct CellTrial {
 
 impl CellTrial {
     fn new(cell: &Cell, t: &Trial) -> Self {
-        let Cell { method, tactile, task, object, demos } = *cell;
+        let Cell { method, tactile, task, object, demos, training_seed } = *cell;
         Self {
             method,
             tactile,
             task,
             object,
             demos,
+            training_seed,
             trial: t.trial,
             seed: t.seed,
             success: t.success,
@@ -69,6 +72,8 @@ pub struct SummaryRow {
     pub task: Task,
     pub object: Object,
     pub demos: usize,
+    /// Which of the config's training seeds trained the policy (0 = the first).
+    pub training_seed: u64,
     pub successes: u32,
     pub trials: u32,
     #[serde(serialize_with = "scenarios::four_places")]
@@ -81,7 +86,7 @@ pub struct SummaryRow {
 
 impl SummaryRow {
     pub fn new(cell: &Cell, tally: Tally) -> Self {
-        let Cell { method, tactile, task, object, demos } = *cell;
+        let Cell { method, tactile, task, object, demos, training_seed } = *cell;
         let (wilson_low, wilson_high) = tally.wilson95();
         Self {
             method,
@@ -89,6 +94,7 @@ impl SummaryRow {
             task,
             object,
             demos,
+            training_seed,
             successes: tally.successes,
             trials: tally.trials,
             rate: tally.rate(),
@@ -97,9 +103,11 @@ impl SummaryRow {
         }
     }
 
-    /// The cell's key columns as they are written: method, tactile, task, object, demos.
+    /// The cell's key columns as they are written: method, tactile, task, object, demos, training
+    /// seed.
     pub fn key(&self) -> String {
-        format!("{},{},{},{},{}", self.method, u8::from(self.tactile), self.task, self.object, self.demos)
+        let Self { method, task, object, demos, training_seed, .. } = self;
+        format!("{method},{},{task},{object},{demos},{training_seed}", u8::from(self.tactile))
     }
 
     pub fn tally(&self) -> Tally {
@@ -109,6 +117,20 @@ impl SummaryRow {
 
 fn tally(result: &CellResult) -> Tally {
     Tally::new(result.trials.iter().filter(|t| t.success).count() as u32, result.trials.len() as u32)
+}
+
+/// Each cell's trials over all its training seeds, under the first seed's cell, with the seeds'
+/// own tallies in seed order. With one seed every cell is its own pool.
+fn pool(cells: &BTreeMap<Cell, CellResult>) -> BTreeMap<Cell, (CellResult, Vec<Tally>)> {
+    let mut pooled: BTreeMap<Cell, (CellResult, Vec<Tally>)> = BTreeMap::new();
+    for (cell, result) in cells {
+        let (all, seeds) = pooled
+            .entry(cell.pooled())
+            .or_insert_with(|| (CellResult { cell: cell.pooled(), trials: Vec::new() }, Vec::new()));
+        all.trials.extend(result.trials.iter().cloned());
+        seeds.push(tally(result));
+    }
+    pooled
 }
 
 /// The finished cells of `dirs`, which must come from one config.
@@ -173,7 +195,7 @@ fn generalization_md(config: &SweepConfig, cells: &BTreeMap<Cell, CellResult>) -
     let _ = writeln!(md, "| Method | {} |", header.join(" | "));
     let _ = writeln!(md, "|---|{}", "---|".repeat(header.len()));
     let lookup = |method: Method, object: Object| {
-        let cell = Cell { method, tactile: false, task: Task::Grasp, object, demos: config.generalization_demos };
+        let cell = Cell::new(method, false, Task::Grasp, object, config.generalization_demos);
         cells.get(&cell).map(tally)
     };
     let best: Vec<Option<f64>> = config
@@ -233,13 +255,16 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
     let summary: Vec<SummaryRow> = cells.iter().map(|(cell, result)| SummaryRow::new(cell, tally(result))).collect();
     scenarios::write_csv(&out.join("trials.csv"), &trials)?;
     scenarios::write_csv(&out.join("summary.csv"), &summary)?;
+    // The figures, tables and claims read each cell pooled over its training seeds.
+    let by_seed = pool(&cells);
+    let pooled: BTreeMap<Cell, CellResult> = by_seed.iter().map(|(c, (r, _))| (c.clone(), r.clone())).collect();
 
     let in_distribution = config.objects[0];
     let curve: Vec<Series> = config
         .methods
         .iter()
         .map(|&m| {
-            series_over_demos(&cells, m.label().to_owned(), |c| {
+            series_over_demos(&pooled, m.label().to_owned(), |c| {
                 c.method == m
                     && !c.tactile
                     && c.task == Task::Grasp
@@ -252,8 +277,10 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
         &out.join("success_vs_demos"),
         &[Panel { title: format!("Grasping the {in_distribution}"), x_label: "robot demos".into(), series: curve }],
     )?;
-    let generalization = generalization_md(&config, &cells);
-    scenarios::write_atomically(&out.join("generalization.md"), generalization.as_bytes())?;
+    let generalization = (config.generalization_demos > 0).then(|| generalization_md(&config, &pooled));
+    if let Some(table) = &generalization {
+        scenarios::write_atomically(&out.join("generalization.md"), table.as_bytes())?;
+    }
     if config.tactile_ablation {
         let panels: Vec<Panel> = [(Task::Grasp, in_distribution), (Task::Peg, Object::Peg)]
             .into_iter()
@@ -261,7 +288,7 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
                 let series = [(false, "no tactile"), (true, "human + robot tactile")]
                     .into_iter()
                     .map(|(tactile, name)| {
-                        series_over_demos(&cells, name.to_owned(), |c| {
+                        series_over_demos(&pooled, name.to_owned(), |c| {
                             c.method == Method::DpJif
                                 && c.tactile == tactile
                                 && c.task == task
@@ -298,22 +325,68 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
             *timings.entry(stage).or_default() += seconds;
         }
     }
-    let report = report_md(&config, &cells, &generalization, &missing, &timings, out);
+    let report = report_md(&config, &by_seed, generalization.as_deref(), &missing, &timings, out);
     Ok(scenarios::write_atomically(&out.join("report.md"), report.as_bytes())?)
+}
+
+/// Each cell's training seeds side by side, beside their pool: how much of a cell's rate is the
+/// seed's.
+fn seeds_md(by_seed: &BTreeMap<Cell, (CellResult, Vec<Tally>)>) -> String {
+    let most = by_seed.values().map(|(_, seeds)| seeds.len()).max().unwrap_or(0);
+    let mut md = String::from(
+        "## Training seeds\n\nEach cell's encoder and policy trained with each seed on the same demos, \
+         evaluated at the same states. The tables above pool a cell's seeds: their interval counts \
+         the trials, not the spread between seeds, which the last column shows.\n\n",
+    );
+    let heads: String = (0..most).map(|i| format!(" seed {i} |")).collect();
+    let _ = writeln!(md, "| cell |{heads} pooled | mean ± sd over seeds |\n|---|{}---|---|", "---|".repeat(most));
+    for (cell, (result, seeds)) in by_seed {
+        let rates: Vec<f64> = seeds.iter().map(|t| t.rate()).collect();
+        let mean = rates.iter().sum::<f64>() / rates.len() as f64;
+        let spread = match rates.len() {
+            1 => "-".to_owned(),
+            n => {
+                let var = rates.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+                format!("{:.1} ± {:.1}%", 100.0 * mean, 100.0 * var.sqrt())
+            }
+        };
+        let each: String = (0..most)
+            .map(|i| seeds.get(i).map_or(" missing |".to_owned(), |t| format!(" {}/{} |", t.successes, t.trials)))
+            .collect();
+        let touch = if cell.tactile { " + touch" } else { "" };
+        let name = format!("{}{touch}, {} {}, {} demos", cell.method.label(), cell.task, cell.object, cell.demos);
+        let t = tally(result);
+        let (lo, hi) = t.wilson95();
+        let _ = writeln!(
+            md,
+            "| {name} |{each} {}/{} ({:.0}-{:.0}%) | {spread} |",
+            t.successes,
+            t.trials,
+            100.0 * lo,
+            100.0 * hi
+        );
+    }
+    md.push('\n');
+    md
 }
 
 fn report_md(
     config: &SweepConfig,
-    cells: &BTreeMap<Cell, CellResult>,
-    generalization: &str,
+    by_seed: &BTreeMap<Cell, (CellResult, Vec<Tally>)>,
+    generalization: Option<&str>,
     missing: &[String],
     timings: &Timings,
     out: &Path,
 ) -> String {
+    let cells: BTreeMap<&Cell, &CellResult> = by_seed.iter().map(|(c, (r, _))| (c, r)).collect();
+    let seeds = match config.training_seeds {
+        1 => String::new(),
+        n => format!(" for each of {n} training seeds, pooled below"),
+    };
     let mut md = format!("# JIF bench sweep ({:?} preset)\n\n", config.preset);
     let _ = writeln!(
         md,
-        "JIF bench {} (code fingerprint {}; candle 0.11.1, MuJoCo 3.17.0). {} cells, {} trials each; evaluation seeds are \
+        "JIF bench {} (code fingerprint {}; candle 0.11.1, MuJoCo 3.17.0). {} cells, {} trials each{seeds}; evaluation seeds are \
          `episode_seed(eval, {}, object, trial)`, disjoint from demo and training seeds; every row of \
          trials.csv records its seed. {} artifacts or trials at a time, the cores shared among them \
          (CANDLE_NUM_THREADS={}, RAYON_NUM_THREADS={}).\n",
@@ -334,11 +407,14 @@ fn report_md(
     if !missing.is_empty() {
         let _ = writeln!(md, "**Missing cells** ({}): {}\n", missing.len(), missing.join(", "));
     }
-    let tallies: BTreeMap<Cell, Tally> = cells.iter().map(|(c, r)| (c.clone(), tally(r))).collect();
+    let tallies: BTreeMap<Cell, Tally> = cells.iter().map(|(c, r)| ((*c).clone(), tally(r))).collect();
     md.push_str(&super::claims::markdown(&super::claims::check(config, &tallies)));
+    if config.training_seeds > 1 {
+        md.push_str(&seeds_md(by_seed));
+    }
     md.push_str("## Success rate against robot demos\n\n![success vs demos](success_vs_demos.png)\n\n");
     md.push_str("| Method | demos | successes | rate | 95% Wilson interval |\n|---|---|---|---|---|\n");
-    for (cell, result) in cells {
+    for (cell, result) in &cells {
         if cell.tactile || cell.task != Task::Grasp || cell.object != config.objects[0] {
             continue;
         }
@@ -357,7 +433,9 @@ fn report_md(
         );
     }
     md.push('\n');
-    md.push_str(&generalization.replacen("# Object generalization", "## Object generalization", 1));
+    if let Some(table) = generalization {
+        md.push_str(&table.replacen("# Object generalization", "## Object generalization", 1));
+    }
     if config.tactile_ablation {
         md.push_str("\n## Tactile ablation\n\n![tactile](tactile.png)\n\n");
         md.push_str("| Task | touch | demos | successes | rate |\n|---|---|---|---|---|\n");
