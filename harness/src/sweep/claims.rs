@@ -147,6 +147,10 @@ pub fn check(config: &SweepConfig, cells: &BTreeMap<Cell, Tally>) -> Vec<Claim> 
         }
     }
 
+    // With one demo count there is no curve to rise.
+    if config.robot_demos.len() < 2 {
+        return claims;
+    }
     let falls: Vec<String> = config
         .methods
         .iter()
@@ -274,5 +278,8 @@ mod tests {
         assert_eq!(verdict(&claims, "Every method"), Verdict::DoesNotHold);
         // It rises again at 50 demos, which is no fall.
         assert_eq!(claims.last().expect("claims").evidence, "DP + TCL falls from 5/15 at 10 demos to 2/15 at 20");
+        // One demo count is no curve: the claim is left out rather than said to hold.
+        let single = SweepConfig { robot_demos: vec![10], ..config };
+        assert!(check(&single, &cells).iter().all(|c| !c.statement.starts_with("Every method")));
     }
 }

@@ -271,7 +271,7 @@ impl Plan {
                 steps: config.pretrain_steps,
                 batch: config.pretrain_batch,
                 lr: config.pretrain_lr,
-                seed: config.seed + training_seed,
+                seed: config.seed.wrapping_add(training_seed),
                 model: config.model,
                 // TCL's encoder does not depend on it; one key for it either way.
                 objective: if method == PretrainMethod::Jif {
@@ -325,7 +325,7 @@ impl Plan {
                 skip_failed_grasps: config.skip_failed_grasps,
                 batch: config.train_batch,
                 lr: config.train_lr,
-                seed: config.seed + cell.training_seed,
+                seed: config.seed.wrapping_add(cell.training_seed),
                 model: config.model,
             };
             policies.insert(cell.clone(), add(Artifact::Policy(key)));

@@ -335,8 +335,9 @@ fn seeds_md(by_seed: &BTreeMap<Cell, (CellResult, Vec<Tally>)>) -> String {
     let most = by_seed.values().map(|(_, seeds)| seeds.len()).max().unwrap_or(0);
     let mut md = String::from(
         "## Training seeds\n\nEach cell's encoder and policy trained with each seed on the same demos, \
-         evaluated at the same states. The tables above pool a cell's seeds: their interval counts \
-         the trials, not the spread between seeds, which the last column shows.\n\n",
+         evaluated at the same states. The claims, figures and tables of this report pool a cell's \
+         seeds: their intervals count the trials, not the spread between seeds, which the last \
+         column shows.\n\n",
     );
     let heads: String = (0..most).map(|i| format!(" seed {i} |")).collect();
     let _ = writeln!(md, "| cell |{heads} pooled | mean ± sd over seeds |\n|---|{}---|---|", "---|".repeat(most));
