@@ -288,3 +288,27 @@ fn training_seeds_retrain_each_cell_on_the_same_demos_and_the_report_pools_them(
     assert!(row.contains("/4 ("), "pooled over 2 x 2 trials: {row}");
     assert!(!out.join("generalization.md").exists() && !report.contains("Object generalization"), "{report}");
 }
+
+#[test]
+fn a_sweep_at_validation_states_says_so_and_starts_its_trials_there() {
+    use scenarios::{Object, SeedDomain, episode_seed};
+    let tmp = tempfile::tempdir().expect("dir");
+    let config = tmp.path().join("validation.toml");
+    std::fs::write(
+        &config,
+        "preset = \"smoke\"\nmethods = [\"dp_state\"]\nrobot_demos = [1]\nobjects = [\"eggplant\"]\n\
+         generalization_demos = 0\ntactile_ablation = false\nprobe_demos = 0\nvalidation_states = true\n",
+    )
+    .expect("write");
+    let (out, cache) = (tmp.path().join("out"), tmp.path().join("cache"));
+    let mut cmd = sweep(&out, &cache, &[]);
+    cmd.args(["--config", config.to_str().expect("utf-8")]);
+    succeeds(cmd);
+    let trials = read(&out.join("trials.csv"));
+    let seeds: Vec<String> = trials.lines().skip(1).map(|l| l.split(',').nth(7).expect("seed").to_owned()).collect();
+    let expected: Vec<String> =
+        (0..2).map(|i| episode_seed(SeedDomain::Validation, 0, Object::Eggplant, i).to_string()).collect();
+    assert_eq!(seeds, expected, "{trials}");
+    let report = read(&out.join("report.md"));
+    assert!(report.contains("**Validation states**") && report.contains("`episode_seed(validation, 0,"), "{report}");
+}

@@ -101,6 +101,9 @@ pub struct SweepConfig {
     pub objects: Vec<Object>,
     /// Closed-loop trials per cell.
     pub trials: u64,
+    /// Evaluate at validation-domain initial states, to choose hyperparameters, instead of the
+    /// evaluation states that only report results.
+    pub validation_states: bool,
     /// Run the tactile ablation (DP + JIF without vs with touch, on grasp and on peg-in-hole).
     pub tactile_ablation: bool,
     /// Robot demo counts of the tactile ablation.
@@ -287,6 +290,11 @@ impl SweepConfig {
             }
         }
         Ok(())
+    }
+
+    /// The seed domain of the closed-loop trials' initial states.
+    pub fn evaluation_domain(&self) -> scenarios::SeedDomain {
+        if self.validation_states { scenarios::SeedDomain::Validation } else { scenarios::SeedDomain::Eval }
     }
 
     /// The probe demos held out for scoring: a third, spread over the dataset.

@@ -323,7 +323,7 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
                 object: cell.object,
                 trials: config.trials,
                 seed: config.seed,
-                domain: scenarios::SeedDomain::Eval,
+                domain: config.evaluation_domain(),
                 actions_executed: None,
                 gifs: config.gifs_per_cell,
                 gif_dir: (config.gifs_per_cell > 0).then(|| out.join("gifs").join(cell.id())),

@@ -388,13 +388,14 @@ fn report_md(
     let _ = writeln!(
         md,
         "JIF bench {} (code fingerprint {}; candle 0.11.1, MuJoCo 3.17.0). {} cells, {} trials each{seeds}; evaluation seeds are \
-         `episode_seed(eval, {}, object, trial)`, disjoint from demo and training seeds; every row of \
+         `episode_seed({}, {}, object, trial)`, disjoint from demo and training seeds; every row of \
          trials.csv records its seed. {} artifacts or trials at a time, the cores shared among them \
          (CANDLE_NUM_THREADS={}, RAYON_NUM_THREADS={}).\n",
         env!("CARGO_PKG_VERSION"),
         super::grid::CODE_FINGERPRINT,
         cells.len(),
         config.trials,
+        if config.validation_states { "validation" } else { "eval" },
         config.seed,
         config.threads,
         std::env::var("CANDLE_NUM_THREADS").unwrap_or_else(|_| "unset".into()),
@@ -405,6 +406,12 @@ fn report_md(
         EncoderTraining::FineTuned => "fine-tuned with their policies, at the DP baseline's budget",
     };
     let _ = writeln!(md, "Pre-trained encoders (JIF, TCL) are {encoders}.\n");
+    if config.validation_states {
+        md.push_str(
+            "**Validation states** (`validation_states = true`): these rates are for choosing \
+             hyperparameters, the same for every method; report the evaluation states' instead.\n\n",
+        );
+    }
     if !missing.is_empty() {
         let _ = writeln!(md, "**Missing cells** ({}): {}\n", missing.len(), missing.join(", "));
     }
