@@ -231,20 +231,24 @@ fn encoders_are_fine_tuned_with_their_policies_or_frozen_and_the_probe_reads_bot
     assert_eq!(spread(&probe, "JIF, fine-tuned"), None, "{probe}");
 }
 
-#[test]
-fn training_seeds_retrain_each_cell_on_the_same_demos_and_the_report_pools_them() {
-    let tmp = tempfile::tempdir().expect("dir");
-    let config = tmp.path().join("seeds.toml");
-    std::fs::write(
-        &config,
-        "preset = \"smoke\"\nmethods = [\"dp\", \"dp_jif\"]\nrobot_demos = [1]\nobjects = [\"eggplant\"]\n\
-         generalization_demos = 0\ntactile_ablation = false\nprobe_demos = 0\ntraining_seeds = 2\n",
-    )
-    .expect("write");
-    let (out, cache) = (tmp.path().join("out"), tmp.path().join("cache"));
+/// A smoke sweep of the eggplant curve alone at one demo count, with `fields` added to its config,
+/// run in `dir`; its result folder and cache.
+fn eggplant_sweep(dir: &Path, fields: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let config = dir.join("sweep.toml");
+    let base = "preset = \"smoke\"\nrobot_demos = [1]\nobjects = [\"eggplant\"]\ngeneralization_demos = 0\n\
+                tactile_ablation = false\nprobe_demos = 0\n";
+    std::fs::write(&config, format!("{base}{fields}")).expect("write");
+    let (out, cache) = (dir.join("out"), dir.join("cache"));
     let mut cmd = sweep(&out, &cache, &[]);
     cmd.args(["--config", config.to_str().expect("utf-8")]);
     succeeds(cmd);
+    (out, cache)
+}
+
+#[test]
+fn training_seeds_retrain_each_cell_on_the_same_demos_and_the_report_pools_them() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let (out, cache) = eggplant_sweep(tmp.path(), "methods = [\"dp\", \"dp_jif\"]\ntraining_seeds = 2\n");
     let mut cells: Vec<String> = std::fs::read_dir(out.join("cells"))
         .expect("cells")
         .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
@@ -293,17 +297,7 @@ fn training_seeds_retrain_each_cell_on_the_same_demos_and_the_report_pools_them(
 fn a_sweep_at_validation_states_says_so_and_starts_its_trials_there() {
     use scenarios::{Object, SeedDomain, episode_seed};
     let tmp = tempfile::tempdir().expect("dir");
-    let config = tmp.path().join("validation.toml");
-    std::fs::write(
-        &config,
-        "preset = \"smoke\"\nmethods = [\"dp_state\"]\nrobot_demos = [1]\nobjects = [\"eggplant\"]\n\
-         generalization_demos = 0\ntactile_ablation = false\nprobe_demos = 0\nvalidation_states = true\n",
-    )
-    .expect("write");
-    let (out, cache) = (tmp.path().join("out"), tmp.path().join("cache"));
-    let mut cmd = sweep(&out, &cache, &[]);
-    cmd.args(["--config", config.to_str().expect("utf-8")]);
-    succeeds(cmd);
+    let (out, _) = eggplant_sweep(tmp.path(), "methods = [\"dp_state\"]\nvalidation_states = true\n");
     let trials = read(&out.join("trials.csv"));
     let seeds: Vec<String> = trials.lines().skip(1).map(|l| l.split(',').nth(7).expect("seed").to_owned()).collect();
     let expected: Vec<String> =
