@@ -291,6 +291,14 @@ fn training_seeds_retrain_each_cell_on_the_same_demos_and_the_report_pools_them(
     let row = report.lines().find(|l| l.starts_with("| DP, grasp eggplant, 1 demos |")).expect("DP's seed row");
     assert!(row.contains("/4 ("), "pooled over 2 x 2 trials: {row}");
     assert!(!out.join("generalization.md").exists() && !report.contains("Object generalization"), "{report}");
+    // A seed not yet evaluated is missing in its own column; the others stay in theirs.
+    std::fs::remove_file(out.join("cells/dp-notouch-grasp-eggplant-1.json")).expect("remove");
+    let partial = tmp.path().join("partial");
+    harness(&["aggregate", out.to_str().expect("utf-8"), "--out", partial.to_str().expect("utf-8")])
+        .expect("aggregate");
+    let report = read(&partial.join("report.md"));
+    let row = report.lines().find(|l| l.starts_with("| DP, grasp eggplant, 1 demos |")).expect("DP's seed row");
+    assert!(row.starts_with("| DP, grasp eggplant, 1 demos | missing | 0/2 | 0/2 ("), "{row}");
 }
 
 #[test]

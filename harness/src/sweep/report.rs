@@ -119,16 +119,13 @@ fn tally(result: &CellResult) -> Tally {
     Tally::new(result.trials.iter().filter(|t| t.success).count() as u32, result.trials.len() as u32)
 }
 
-/// Each cell's trials over all its training seeds, under the first seed's cell, with the seeds'
-/// own tallies in seed order. With one seed every cell is its own pool.
-fn pool(cells: &BTreeMap<Cell, CellResult>) -> BTreeMap<Cell, (CellResult, Vec<Tally>)> {
-    let mut pooled: BTreeMap<Cell, (CellResult, Vec<Tally>)> = BTreeMap::new();
+/// Each cell's trials over all its training seeds, under the first seed's cell. With one seed
+/// every cell is its own pool.
+fn pool(cells: &BTreeMap<Cell, CellResult>) -> BTreeMap<Cell, CellResult> {
+    let mut pooled: BTreeMap<Cell, CellResult> = BTreeMap::new();
     for (cell, result) in cells {
-        let (all, seeds) = pooled
-            .entry(cell.pooled())
-            .or_insert_with(|| (CellResult { cell: cell.pooled(), trials: Vec::new() }, Vec::new()));
+        let all = pooled.entry(cell.pooled()).or_insert_with(|| CellResult { cell: cell.pooled(), trials: Vec::new() });
         all.trials.extend(result.trials.iter().cloned());
-        seeds.push(tally(result));
     }
     pooled
 }
@@ -256,8 +253,7 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
     scenarios::write_csv(&out.join("trials.csv"), &trials)?;
     scenarios::write_csv(&out.join("summary.csv"), &summary)?;
     // The figures, tables and claims read each cell pooled over its training seeds.
-    let by_seed = pool(&cells);
-    let pooled: BTreeMap<Cell, CellResult> = by_seed.iter().map(|(c, (r, _))| (c.clone(), r.clone())).collect();
+    let pooled = pool(&cells);
 
     let in_distribution = config.objects[0];
     let curve: Vec<Series> = config
@@ -325,24 +321,33 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
             *timings.entry(stage).or_default() += seconds;
         }
     }
-    let report = report_md(&config, &by_seed, generalization.as_deref(), &missing, &timings, out);
+    let seeds = (config.training_seeds > 1).then(|| seeds_md(&config, &cells));
+    let report = report_md(&config, &pooled, seeds.as_deref(), generalization.as_deref(), &missing, &timings, out);
     Ok(scenarios::write_atomically(&out.join("report.md"), report.as_bytes())?)
 }
 
 /// Each cell's training seeds side by side, beside their pool: how much of a cell's rate is the
-/// seed's.
-fn seeds_md(by_seed: &BTreeMap<Cell, (CellResult, Vec<Tally>)>) -> String {
-    let most = by_seed.values().map(|(_, seeds)| seeds.len()).max().unwrap_or(0);
+/// seed's. A seed not yet evaluated reads "missing" in its own column.
+fn seeds_md(config: &SweepConfig, cells: &BTreeMap<Cell, CellResult>) -> String {
+    let mut by_seed: BTreeMap<Cell, BTreeMap<u64, Tally>> = BTreeMap::new();
+    for (cell, result) in cells {
+        by_seed.entry(cell.pooled()).or_default().insert(cell.training_seed, tally(result));
+    }
     let mut md = String::from(
         "## Training seeds\n\nEach cell's encoder and policy trained with each seed on the same demos, \
          evaluated at the same states. The claims, figures and tables of this report pool a cell's \
          seeds: their intervals count the trials, not the spread between seeds, which the last \
          column shows.\n\n",
     );
-    let heads: String = (0..most).map(|i| format!(" seed {i} |")).collect();
-    let _ = writeln!(md, "| cell |{heads} pooled | mean ± sd over seeds |\n|---|{}---|---|", "---|".repeat(most));
-    for (cell, (result, seeds)) in by_seed {
-        let rates: Vec<f64> = seeds.iter().map(|t| t.rate()).collect();
+    let columns = config.training_seeds;
+    let heads: String = (0..columns).map(|i| format!(" seed {i} |")).collect();
+    let _ = writeln!(
+        md,
+        "| cell |{heads} pooled | mean ± sd over seeds |\n|---|{}---|---|",
+        "---|".repeat(columns as usize)
+    );
+    for (cell, seeds) in &by_seed {
+        let rates: Vec<f64> = seeds.values().map(Tally::rate).collect();
         let mean = rates.iter().sum::<f64>() / rates.len() as f64;
         let spread = match rates.len() {
             1 => "-".to_owned(),
@@ -351,12 +356,14 @@ fn seeds_md(by_seed: &BTreeMap<Cell, (CellResult, Vec<Tally>)>) -> String {
                 format!("{:.1} ± {:.1}%", 100.0 * mean, 100.0 * var.sqrt())
             }
         };
-        let each: String = (0..most)
-            .map(|i| seeds.get(i).map_or(" missing |".to_owned(), |t| format!(" {}/{} |", t.successes, t.trials)))
+        let each: String = (0..columns)
+            .map(|i| seeds.get(&i).map_or(" missing |".to_owned(), |t| format!(" {}/{} |", t.successes, t.trials)))
             .collect();
         let touch = if cell.tactile { " + touch" } else { "" };
         let name = format!("{}{touch}, {} {}, {} demos", cell.method.label(), cell.task, cell.object, cell.demos);
-        let t = tally(result);
+        let t = seeds
+            .values()
+            .fold(Tally::new(0, 0), |all, t| Tally::new(all.successes + t.successes, all.trials + t.trials));
         let (lo, hi) = t.wilson95();
         let _ = writeln!(
             md,
@@ -373,13 +380,13 @@ fn seeds_md(by_seed: &BTreeMap<Cell, (CellResult, Vec<Tally>)>) -> String {
 
 fn report_md(
     config: &SweepConfig,
-    by_seed: &BTreeMap<Cell, (CellResult, Vec<Tally>)>,
+    cells: &BTreeMap<Cell, CellResult>,
+    seeds_table: Option<&str>,
     generalization: Option<&str>,
     missing: &[String],
     timings: &Timings,
     out: &Path,
 ) -> String {
-    let cells: BTreeMap<&Cell, &CellResult> = by_seed.iter().map(|(c, (r, _))| (c, r)).collect();
     let seeds = match config.training_seeds {
         1 => String::new(),
         n => format!(" for each of {n} training seeds, pooled below"),
@@ -415,14 +422,12 @@ fn report_md(
     if !missing.is_empty() {
         let _ = writeln!(md, "**Missing cells** ({}): {}\n", missing.len(), missing.join(", "));
     }
-    let tallies: BTreeMap<Cell, Tally> = cells.iter().map(|(c, r)| ((*c).clone(), tally(r))).collect();
+    let tallies: BTreeMap<Cell, Tally> = cells.iter().map(|(c, r)| (c.clone(), tally(r))).collect();
     md.push_str(&super::claims::markdown(&super::claims::check(config, &tallies)));
-    if config.training_seeds > 1 {
-        md.push_str(&seeds_md(by_seed));
-    }
+    md.push_str(seeds_table.unwrap_or_default());
     md.push_str("## Success rate against robot demos\n\n![success vs demos](success_vs_demos.png)\n\n");
     md.push_str("| Method | demos | successes | rate | 95% Wilson interval |\n|---|---|---|---|---|\n");
-    for (cell, result) in &cells {
+    for (cell, result) in cells {
         if cell.tactile || cell.task != Task::Grasp || cell.object != config.objects[0] {
             continue;
         }
