@@ -80,6 +80,17 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     for claim in ["| With 10 robot demos or fewer,", "| Across objects,", "| Touch helps", "| Every method"] {
         assert!(report.contains(claim), "the claim {claim} is checked: {report}");
     }
+    // Then every pair of methods at every demo count, paired over the 2 states both ran.
+    let paired = report.find("## Paired comparisons").expect("the paired comparisons");
+    assert!(claims < paired && paired < report.find("## Success rate against robot demos").expect("curve"));
+    for row in [
+        "| 1 | DP + JIF against DP |",
+        "| 3 | DP + TCL against DP |",
+        "| 2 | DP + JIF with touch against without, peg |",
+    ] {
+        let line = report.lines().find(|l| l.starts_with(row)).unwrap_or_else(|| panic!("a row {row}: {report}"));
+        assert_eq!(line.split(" | ").nth(3), Some("2"), "both cells' 2 trials pair: {line}");
+    }
     // The sweep restarts itself with one candle thread (its workers must not share candle's pool)
     // and rayon's thread count spelled out (else candle counts the cores before every product).
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());

@@ -1,5 +1,6 @@
-//! Statistics for success rates: the 95% Wilson score interval of a cell and the two-proportion
-//! z-test that decides whether a cell regressed between two runs.
+//! Statistics for success rates: the 95% Wilson score interval of a cell, the two-proportion
+//! z-test that decides whether a cell regressed between two runs, and the exact McNemar test of
+//! two policies evaluated at the same starting states.
 //!
 //! No candle, no MuJoCo: reports are built from result rows alone.
 
@@ -62,6 +63,43 @@ pub fn drop_p_value(base: Tally, new: Tally) -> f64 {
     1.0 - standard_normal_cdf(z)
 }
 
+/// Two policies' outcomes at the same starting states, counted where they differ: all that
+/// McNemar's test reads, since the pairs where both succeed or both fail say nothing about which
+/// is better.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Discordant {
+    /// Pairs where only the first policy succeeded.
+    pub first_only: u32,
+    /// Pairs where only the second succeeded.
+    pub second_only: u32,
+}
+
+impl Discordant {
+    /// Counts the discordant pairs among (first succeeded, second succeeded) outcomes.
+    pub fn count(pairs: impl IntoIterator<Item = (bool, bool)>) -> Self {
+        pairs.into_iter().fold(Self::default(), |d, pair| match pair {
+            (true, false) => Self { first_only: d.first_only + 1, ..d },
+            (false, true) => Self { second_only: d.second_only + 1, ..d },
+            _ => d,
+        })
+    }
+
+    /// The two-sided exact McNemar p-value: twice the smaller binomial tail of the discordant
+    /// pairs at one half, at most 1. 1 when no pair differs.
+    pub fn p_value(&self) -> f64 {
+        let n = self.first_only + self.second_only;
+        let smaller = self.first_only.min(self.second_only);
+        // P(X <= smaller) for X ~ Binomial(n, 1/2), summed in logs so that large n cannot underflow.
+        let mut log_pmf = -f64::from(n) * std::f64::consts::LN_2;
+        let mut tail = log_pmf.exp();
+        for k in 1..=smaller {
+            log_pmf += (f64::from(n - k + 1) / f64::from(k)).ln();
+            tail += log_pmf.exp();
+        }
+        (2.0 * tail).min(1.0)
+    }
+}
+
 /// Φ(x), through the complementary error function (Numerical Recipes' erfc, |error| < 1.2e-7).
 pub fn standard_normal_cdf(x: f64) -> f64 {
     0.5 * erfc(-x / std::f64::consts::SQRT_2)
@@ -93,6 +131,22 @@ mod tests {
         assert!(close(Tally::new(0, 15).wilson95(), (0.0, 0.2039)), "{:?}", Tally::new(0, 15).wilson95());
         assert!(close(Tally::new(15, 15).wilson95(), (0.7961, 1.0)), "{:?}", Tally::new(15, 15).wilson95());
         assert_eq!(Tally::new(0, 0).wilson95(), (0.0, 1.0));
+    }
+
+    #[test]
+    fn mcnemar_counts_discordant_pairs_and_matches_the_binomial() {
+        let pairs = [(true, true), (true, false), (false, false), (true, false), (false, true)];
+        assert_eq!(Discordant::count(pairs), Discordant { first_only: 2, second_only: 1 });
+        // 5 against 0: 2 / 2^5. 42 against 23: 2 P(X <= 23), X ~ Bin(65, 1/2) = 0.02482.
+        let p = |first_only, second_only| Discordant { first_only, second_only }.p_value();
+        assert!((p(5, 0) - 0.0625).abs() < 1e-12, "{}", p(5, 0));
+        assert!((p(0, 5) - 0.0625).abs() < 1e-12, "symmetric");
+        assert!((p(42, 23) - 0.024_82).abs() < 1e-5, "{}", p(42, 23));
+        assert_eq!(p(10, 10), 1.0, "equal counts");
+        assert_eq!(p(0, 0), 1.0, "no pair differs");
+        // Thousands of pairs neither underflow nor exceed 1.
+        assert!(p(1200, 1000) > 0.0 && p(1200, 1000) < 1e-4, "{}", p(1200, 1000));
+        assert!(p(3000, 3000) == 1.0);
     }
 
     #[test]
