@@ -321,12 +321,14 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
             *timings.entry(stage).or_default() += seconds;
         }
     }
-    let seeds = (config.training_seeds > 1).then(|| seeds_md(&config, &cells));
-    // The claims pool each cell's seeds themselves, and pair the trials of the same seed.
-    let claims =
-        super::claims::markdown(&super::claims::check(&config, &cells)) + &super::claims::paired_md(&config, &cells);
-    let report =
-        report_md(&config, &pooled, &claims, seeds.as_deref(), generalization.as_deref(), &missing, &timings, out);
+    // The claims pool each cell's seeds themselves and pair the trials of the same seed; then the
+    // seeds side by side.
+    let mut comparisons = super::claims::markdown(&super::claims::check(&config, &cells));
+    comparisons.push_str(&super::claims::paired_md(&config, &cells));
+    if config.training_seeds > 1 {
+        comparisons.push_str(&seeds_md(&config, &cells));
+    }
+    let report = report_md(&config, &pooled, &comparisons, generalization.as_deref(), &missing, &timings, out);
     Ok(scenarios::write_atomically(&out.join("report.md"), report.as_bytes())?)
 }
 
@@ -385,8 +387,7 @@ fn seeds_md(config: &SweepConfig, cells: &BTreeMap<Cell, CellResult>) -> String 
 fn report_md(
     config: &SweepConfig,
     cells: &BTreeMap<Cell, CellResult>,
-    claims: &str,
-    seeds_table: Option<&str>,
+    comparisons: &str,
     generalization: Option<&str>,
     missing: &[String],
     timings: &Timings,
@@ -427,8 +428,7 @@ fn report_md(
     if !missing.is_empty() {
         let _ = writeln!(md, "**Missing cells** ({}): {}\n", missing.len(), missing.join(", "));
     }
-    md.push_str(claims);
-    md.push_str(seeds_table.unwrap_or_default());
+    md.push_str(comparisons);
     md.push_str("## Success rate against robot demos\n\n![success vs demos](success_vs_demos.png)\n\n");
     md.push_str("| Method | demos | successes | rate | 95% Wilson interval |\n|---|---|---|---|---|\n");
     for (cell, result) in cells {
