@@ -31,6 +31,10 @@ pub struct TrainArgs {
     /// Train the pre-trained encoder with the policy instead of freezing it.
     #[arg(long)]
     fine_tune: bool,
+    /// With --fine-tune: the encoder's learning rate as a share of the policy's (--lr), in (0, 1];
+    /// below 1 the pre-trained weights move less than the head on them.
+    #[arg(long, default_value_t = 1.0, value_name = "SHARE")]
+    encoder_lr_scale: f64,
     /// With `--encoder none`: initial weights for each view's CNN (safetensors, names as the CNN's
     /// own: `stem.weight`, `stage0.block0.conv1.weight`, ...). Weights left out keep their
     /// random initialisation.
@@ -176,6 +180,8 @@ pub struct TrainPlan {
     pub demos: usize,
     pub encoder: EncoderChoice,
     pub fine_tune: bool,
+    /// A fine-tuned encoder's learning rate as a share of the policy's.
+    pub encoder_lr_scale: f64,
     pub init_weights: Option<PathBuf>,
     pub model: ModelSize,
     pub tactile: bool,
@@ -257,6 +263,15 @@ impl TrainPlan {
         }
         if !(self.lr > 0.0 && self.lr < 1.0) {
             bail!("--lr {} must be in (0, 1)", self.lr);
+        }
+        if !(self.encoder_lr_scale > 0.0 && self.encoder_lr_scale <= 1.0) {
+            bail!("--encoder-lr-scale {} must be in (0, 1]", self.encoder_lr_scale);
+        }
+        if self.encoder_lr_scale != 1.0 && !self.fine_tune {
+            bail!(
+                "--encoder-lr-scale {} needs --fine-tune: only a fine-tuned encoder has a rate of its own",
+                self.encoder_lr_scale
+            );
         }
         Ok(())
     }
@@ -362,6 +377,7 @@ fn train(plan: &TrainPlan, dataset: &Dataset, label: &str) -> Result<TrainSummar
         optimizer: policies::training::optim::AdamWConfig { lr: plan.lr, ..Default::default() },
         validation: ValidationConfig { patience: plan.patience, ..ValidationConfig::default() },
         skip_failed_grasps: plan.skip_failed_grasps,
+        encoder_lr_scale: plan.encoder_lr_scale,
     };
     config.validate()?;
     let bar = crate::progress::bar(config.schedule.steps, label, "per_sec");
@@ -423,6 +439,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         demos: args.demos,
         encoder: args.encoder,
         fine_tune: args.fine_tune,
+        encoder_lr_scale: args.encoder_lr_scale,
         init_weights: args.init_weights,
         model: args.preset,
         tactile: !args.no_tactile,
@@ -479,6 +496,37 @@ mod tests {
         }
         let err = Budget::Epochs { epochs: u64::MAX, max_steps: 5 }.steps(100, 64).expect_err("overflow");
         assert!(err.to_string().contains("overflows"), "{err}");
+    }
+
+    #[test]
+    fn an_encoder_rate_needs_a_fine_tuned_encoder_and_a_share_of_the_policys() {
+        let plan = TrainPlan {
+            data: PathBuf::from("data"),
+            demos: 10,
+            encoder: EncoderChoice::Pretrained(PathBuf::from("encoder")),
+            fine_tune: true,
+            encoder_lr_scale: 0.1,
+            init_weights: None,
+            model: ModelSize::Small,
+            tactile: false,
+            action_targets: ActionTargets::Absolute,
+            budget: Budget::Steps(10),
+            validation_episodes: 5,
+            patience: 0,
+            skip_failed_grasps: true,
+            batch: 64,
+            lr: 1e-3,
+            seed: 0,
+            checkpoints: 1,
+            out: PathBuf::from("out"),
+        };
+        plan.validate().expect("a tenth of the rate, fine-tuned");
+        let err = |plan: TrainPlan| plan.validate().expect_err("refused").to_string();
+        assert!(err(TrainPlan { fine_tune: false, ..plan.clone() }).contains("needs --fine-tune"));
+        for bad in [0.0, 1.5, f64::NAN] {
+            let message = err(TrainPlan { encoder_lr_scale: bad, ..plan.clone() });
+            assert!(message.contains("--encoder-lr-scale") && message.contains("(0, 1]"), "{message}");
+        }
     }
 
     #[test]

@@ -89,6 +89,7 @@ fn config(encoder: EncoderSetup, frames: &dyn FrameSource) -> TrainConfig {
         optimizer: policies::training::optim::AdamWConfig { lr: 1e-3, ..Default::default() },
         validation: ValidationConfig { every: 2, windows: 8, ..ValidationConfig::default() },
         skip_failed_grasps: true,
+        encoder_lr_scale: 1.0,
     }
 }
 
@@ -221,6 +222,46 @@ fn baseline_training_resumes_bit_for_bit_and_the_policy_acts() {
     assert_eq!(runner.chunks_sampled(), 3);
     assert!(runner.act(Some(&input), &[f32::NAN; 5]).is_err());
     assert!(runner.reset(2, 0).is_err(), "only two task labels");
+}
+
+#[test]
+fn a_fine_tuned_encoder_at_a_scaled_rate_moves_less_from_its_pre_trained_weights() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let frames = Grey::new();
+    let encoder_config = tiny_encoder(true, true);
+    let params = Params::new(4, &Device::Cpu);
+    ViTacT::new(&encoder_config, params.var_builder()).expect("encoder");
+    let pretrained = params.tensors().expect("weights");
+    let base = config(EncoderSetup::FineTuned(encoder_config.clone()), &frames);
+    // How far the trained policy's encoder ended from its pre-trained weights.
+    let moved = |scale: f64| -> f64 {
+        let cfg = TrainConfig { encoder_lr_scale: scale, ..base.clone() };
+        let out = tmp.path().join(format!("scale{scale}"));
+        train_policy(&cfg, &demos(&frames), Some(&pretrained), &out, |_| {}).expect("train");
+        let trained = weights(&out.join("policy.safetensors"));
+        let squares: f64 = pretrained
+            .iter()
+            .map(|(name, w)| {
+                let w: Vec<f32> = w.flatten_all().and_then(|t| t.to_vec1()).expect("values");
+                let t = &trained[&format!("obs_encoder.{name}")];
+                w.iter().zip(t).map(|(a, b)| f64::from(a - b).powi(2)).sum::<f64>()
+            })
+            .sum();
+        squares.sqrt()
+    };
+    let (full, scaled) = (moved(1.0), moved(0.1));
+    assert!(scaled > 0.0, "the encoder trains at a tenth of the rate too");
+    assert!(scaled < 0.3 * full, "a tenth of the rate moves the encoder less: {scaled} against {full}");
+
+    for bad in [0.0, -0.5, 1.5, f64::NAN] {
+        let cfg = TrainConfig { encoder_lr_scale: bad, ..base.clone() };
+        let err = train_policy(&cfg, &demos(&frames), Some(&pretrained), &tmp.path().join("bad"), |_| {})
+            .expect_err("out of range");
+        assert!(err.to_string().contains("learning-rate scale"), "{err}");
+    }
+    let baseline = TrainConfig { encoder_lr_scale: 0.5, ..config(baseline(), &frames) };
+    let err = train_policy(&baseline, &demos(&frames), None, &tmp.path().join("dp"), |_| {}).expect_err("no encoder");
+    assert!(err.to_string().contains("needs a fine-tuned pre-trained encoder"), "{err}");
 }
 
 #[test]

@@ -128,6 +128,9 @@ pub struct SweepConfig {
     /// `fine_tuned`: pre-trained encoders train with their policies; `frozen`: the policies train
     /// on their cached latents. For JIF and TCL alike.
     pub encoder_training: EncoderTraining,
+    /// With `fine_tuned`: the encoders' learning rate as a share of their policies' (`train_lr`),
+    /// in (0, 1]; the DP baseline's CNNs, trained from scratch, always learn at the full rate.
+    pub encoder_lr_scale: f64,
     /// What the policies predict: `absolute` end-effector targets or the recorded `delta`s.
     pub action_targets: ActionTargets,
     /// Passes over the training frames of a policy on cached latents or state.
@@ -227,6 +230,15 @@ impl SweepConfig {
             if !(lr > 0.0 && lr < 1.0) {
                 bail!("config `{name}` {lr} must be in (0, 1)");
             }
+        }
+        if !(self.encoder_lr_scale > 0.0 && self.encoder_lr_scale <= 1.0) {
+            bail!("config `encoder_lr_scale` {} must be in (0, 1]", self.encoder_lr_scale);
+        }
+        if self.encoder_lr_scale != 1.0 && self.encoder_training == EncoderTraining::Frozen {
+            bail!(
+                "config `encoder_lr_scale` {} needs `encoder_training = \"fine_tuned\"`: a frozen encoder does not learn",
+                self.encoder_lr_scale
+            );
         }
         if !(0.0..=1.0).contains(&self.retry_share) {
             bail!("config `retry_share` {} must be in [0, 1]", self.retry_share);
@@ -390,5 +402,9 @@ mod tests {
         assert!(err("probe_demos = 3").contains("`probe_demos` 3 must be 0 (no probe) or at least 4"));
         assert!(err("training_seeds = 0").contains("`training_seeds` must be at least 1"));
         assert!(err("training_seeds = 1001").contains("`training_seeds` 1001 must be at most 1000"));
+        assert!(err("encoder_lr_scale = 0.0").contains("`encoder_lr_scale` 0 must be in (0, 1]"));
+        assert!(err("encoder_lr_scale = 2.0").contains("`encoder_lr_scale` 2 must be in (0, 1]"));
+        let frozen = err("encoder_training = \"frozen\"\nencoder_lr_scale = 0.1");
+        assert!(frozen.contains("needs `encoder_training = \"fine_tuned\"`"), "{frozen}");
     }
 }

@@ -81,6 +81,10 @@ pub struct PolicyKey {
     /// Whether a pre-trained encoder trains with the policy.
     #[serde(default)]
     pub fine_tune: bool,
+    /// A fine-tuned encoder's learning rate as a share of the policy's; left out of the key at 1,
+    /// so that the keys of sweeps from before it stay.
+    #[serde(default = "full_rate", skip_serializing_if = "is_full_rate")]
+    pub encoder_lr_scale: f64,
     pub data: String,
     pub demos: usize,
     pub tactile: bool,
@@ -103,6 +107,14 @@ impl PolicyKey {
     pub fn trains_end_to_end(&self) -> bool {
         trains_end_to_end(&self.encoder, self.fine_tune)
     }
+}
+
+fn full_rate() -> f64 {
+    1.0
+}
+
+fn is_full_rate(scale: &f64) -> bool {
+    *scale == 1.0
 }
 
 /// The DP baseline's CNNs always train with the policy; a pre-trained encoder when fine-tuned.
@@ -310,6 +322,7 @@ impl Plan {
                 label: format!("{}{touch} {} x{}{seed}", cell.method.label(), cell.task, cell.demos),
                 encoder: encoders[cell].clone(),
                 fine_tune,
+                encoder_lr_scale: if fine_tune { config.encoder_lr_scale } else { 1.0 },
                 data: data.clone(),
                 demos: cell.demos,
                 tactile: cell.tactile,
@@ -454,6 +467,23 @@ mod tests {
         for method in [Method::Dp, Method::DpState] {
             assert_eq!(key_of(&plan, method), key_of(&tuned, method));
             assert!(!key_of(&tuned, method).fine_tune);
+        }
+        // A gentler encoder rate reaches the fine-tuned encoders' policies alone; at the full
+        // rate it stays out of the key, so sweeps from before it keep their artifacts.
+        let gentle = Plan::new(&SweepConfig {
+            encoder_training: EncoderTraining::FineTuned,
+            encoder_lr_scale: 0.1,
+            ..config.clone()
+        });
+        for method in [Method::DpJif, Method::DpTcl] {
+            assert_eq!(key_of(&gentle, method).encoder_lr_scale, 0.1);
+            let cell = Cell::new(method, false, Task::Grasp, Object::Eggplant, 50);
+            assert_ne!(gentle.policy_of(&cell), tuned.policy_of(&cell), "another policy artifact");
+            let json = serde_json::to_string(&key_of(&tuned, method)).expect("json");
+            assert!(!json.contains("encoder_lr_scale"), "{json}");
+        }
+        for method in [Method::Dp, Method::DpState] {
+            assert_eq!(key_of(&gentle, method), key_of(&tuned, method));
         }
         let cell = plan.cells.iter().find(|c| c.method == Method::DpJif).expect("a DP + JIF cell");
         let lineage = plan.lineage(&plan.policy_of(cell)).expect("lineage");

@@ -125,6 +125,7 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 demos: p.demos,
                 encoder,
                 fine_tune: p.fine_tune,
+                encoder_lr_scale: p.encoder_lr_scale,
                 init_weights: None,
                 model: p.model,
                 tactile: p.tactile,

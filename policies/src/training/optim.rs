@@ -37,6 +37,9 @@ pub struct AdamW {
     params: Params,
     step: u64,
     moments: BTreeMap<String, Moments>,
+    /// Parameters whose names start with the prefix learn at the scaled rate (a pre-trained
+    /// encoder fine-tuned more gently than the head on it).
+    scaled: Option<(String, f64)>,
 }
 
 /// What one optimiser step saw.
@@ -48,7 +51,12 @@ pub struct StepStats {
 
 impl AdamW {
     pub fn new(params: Params, config: AdamWConfig) -> Self {
-        Self { config, params, step: 0, moments: BTreeMap::new() }
+        Self { config, params, step: 0, moments: BTreeMap::new(), scaled: None }
+    }
+
+    /// The parameters named `prefix...` step at `scale` times the rate, their weight decay with it.
+    pub fn with_scaled_lr(self, prefix: &str, scale: f64) -> Self {
+        Self { scaled: Some((prefix.to_owned(), scale)), ..self }
     }
 
     pub fn step_count(&self) -> u64 {
@@ -90,16 +98,17 @@ impl AdamW {
         let c = self.config;
         let t = self.step as i32;
         let (bias1, bias2) = (1.0 - c.beta1.powi(t), 1.0 - c.beta2.powi(t));
-        let update = kernels::AdamWUpdate {
+        let update = |lr: f64| kernels::AdamWUpdate {
             scale: scale as f32,
-            lr: c.lr as f32,
+            lr: lr as f32,
             beta1: c.beta1 as f32,
             beta2: c.beta2 as f32,
             eps: c.eps as f32,
-            decay: (1.0 - c.lr * c.weight_decay) as f32,
+            decay: (1.0 - lr * c.weight_decay) as f32,
             inv_bias1: (1.0 / bias1) as f32,
             inv_bias2: (1.0 / bias2) as f32,
         };
+        let (full, scaled) = (update(c.lr), self.scaled.as_ref().map(|(prefix, s)| (prefix, update(c.lr * s))));
         let moments = &self.moments;
         let updated = with_grads
             .par_iter()
@@ -110,6 +119,10 @@ impl AdamW {
                     None => Tensor::zeros(2 * n, candle_core::DType::F32, var.device())?,
                 };
                 // Not tracked: the moments do not chain every step's graph onto the next.
+                let update = match &scaled {
+                    Some((prefix, scaled)) if name.starts_with(prefix.as_str()) => scaled,
+                    _ => &full,
+                };
                 let packed = update.apply(var.as_tensor(), grad, &moments)?;
                 var.set(&packed.narrow(0, 0, n)?.reshape(var.shape())?)?;
                 Ok(((*name).clone(), Moments(packed.narrow(0, n, 2 * n)?)))
@@ -196,6 +209,26 @@ mod tests {
         let expected = 2.0 * (1.0 - 0.1 * 0.01) - 0.1 * 4.0 / (4.0 + 1e-8);
         assert!((f64::from(after) - expected).abs() < 1e-6, "{after} vs {expected}");
         assert_eq!(opt.step_count(), 1);
+    }
+
+    #[test]
+    fn a_scaled_prefix_steps_at_its_share_of_the_rate() {
+        let params = Params::new(0, &Device::Cpu);
+        let vb = params.var_builder();
+        let head = vb.get_with_hints(1, "head.w", candle_nn::Init::Const(2.0)).expect("var");
+        let encoder = vb.get_with_hints(1, "obs_encoder.w", candle_nn::Init::Const(2.0)).expect("var");
+        let config =
+            AdamWConfig { lr: 0.1, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.01, max_grad_norm: None };
+        let mut opt = AdamW::new(params.clone(), config).with_scaled_lr("obs_encoder.", 0.1);
+        let loss = (head.sqr().expect("sqr") + encoder.sqr().expect("sqr")).expect("add").sum_all().expect("sum");
+        opt.step(&loss.backward().expect("backward")).expect("step");
+        let tensors = params.tensors().expect("tensors");
+        let value = |name: &str| f64::from(tensors[name].to_vec1::<f32>().expect("vec")[0]);
+        // The first step moves each weight by its rate (times the sign of its gradient), and
+        // decays it by rate x weight decay.
+        let moved = |lr: f64| 2.0 * (1.0 - lr * 0.01) - lr * 4.0 / (4.0 + 1e-8);
+        assert!((value("head.w") - moved(0.1)).abs() < 1e-6, "{}", value("head.w"));
+        assert!((value("obs_encoder.w") - moved(0.01)).abs() < 1e-6, "{}", value("obs_encoder.w"));
     }
 
     #[test]

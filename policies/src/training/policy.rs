@@ -41,6 +41,19 @@ pub struct TrainConfig {
     /// Absent from the configs of version 0.7 and before, which imitated every window.
     #[serde(default)]
     pub skip_failed_grasps: bool,
+    /// The fine-tuned encoder's learning rate as a share of the policy's: below 1 the pre-trained
+    /// weights move less than the head on them. Only with [`EncoderSetup::FineTuned`]; left out
+    /// of the saved config at 1, as before it existed.
+    #[serde(default = "full_rate", skip_serializing_if = "is_full_rate")]
+    pub encoder_lr_scale: f64,
+}
+
+fn full_rate() -> f64 {
+    1.0
+}
+
+fn is_full_rate(scale: &f64) -> bool {
+    *scale == 1.0
 }
 
 impl TrainConfig {
@@ -64,6 +77,18 @@ impl TrainConfig {
         }
         if self.image_size.0 == 0 || self.image_size.1 == 0 {
             return Err(PolicyError::Config(format!("image size {:?} must be positive", self.image_size)));
+        }
+        if !(self.encoder_lr_scale > 0.0 && self.encoder_lr_scale <= 1.0) {
+            return Err(PolicyError::Config(format!(
+                "the encoder's learning-rate scale {} must be in (0, 1] (a frozen encoder is its own set-up)",
+                self.encoder_lr_scale
+            )));
+        }
+        if self.encoder_lr_scale != 1.0 && !matches!(self.encoder, EncoderSetup::FineTuned(_)) {
+            return Err(PolicyError::Config(format!(
+                "an encoder learning-rate scale ({}) needs a fine-tuned pre-trained encoder",
+                self.encoder_lr_scale
+            )));
         }
         self.validation.validate()?;
         self.schedule.check(1, self.optimizer.lr)
@@ -481,6 +506,9 @@ pub fn train_policy(
     let mut history: Vec<f64> = Vec::new();
 
     let mut optimizer = AdamW::new(policy.params.clone(), config.optimizer);
+    if config.encoder_lr_scale != 1.0 {
+        optimizer = optimizer.with_scaled_lr("obs_encoder.", config.encoder_lr_scale);
+    }
     let mut rng = Rng::new(config.schedule.seed).fork(2);
     let ckpt_path = out.join("checkpoint.safetensors");
     let mut resumed_at = None;
