@@ -154,6 +154,21 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     std::fs::write(planted.join("missing.csv"), missing).expect("write");
     let err = harness(&["compare", base, &p("missing.csv")]).expect_err("a missing cell fails");
     assert!(err.contains("dp,0,grasp,lego,3,0 is missing"), "{err}");
+
+    // Each folder names the build that made it, and the report says which: resuming or
+    // aggregating results of another build is refused before any work.
+    let code = read(&straight.join("code.txt"));
+    let (version, fingerprint) = code.trim().split_once(' ').expect("version and fingerprint");
+    assert_eq!(version, env!("CARGO_PKG_VERSION"));
+    assert!(report.contains(&format!("JIF bench {version} (code fingerprint {fingerprint};")), "{report}");
+    assert_eq!(read(&merged.join("code.txt")), code, "the shards' build, carried to the merged report");
+    std::fs::write(shards[1].join("code.txt"), "0.1.0 0123456789abcdef\n").expect("write");
+    let err = harness(&["aggregate", dirs[0], dirs[1], "--out", merged.to_str().expect("utf-8")]).expect_err("mixed");
+    assert!(err.contains("different builds") && err.contains("0.1.0 0123456789abcdef"), "{err}");
+    let output = sweep(&shards[1], &cache, &["--shard", "1/2"]).output().expect("run harness");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success() && stderr.contains("holds results of other code"), "{stderr}");
+    assert_eq!(read(&shards[1].join("code.txt")), "0.1.0 0123456789abcdef\n", "left as it was");
 }
 
 #[test]

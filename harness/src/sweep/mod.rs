@@ -365,6 +365,25 @@ pub fn run(args: SweepArgs) -> Result<()> {
     {
         bail!("{} holds results of another config ({}); use a fresh --out", out.display(), config_path.display());
     }
+    // A folder's cells, probe and figures come from one build: resuming with changed code would
+    // mix two builds' results under one report.
+    let code_path = out.join(report::CODE_FILE);
+    match std::fs::read_to_string(&code_path) {
+        Ok(previous) if previous != report::code() => bail!(
+            "{} holds results of other code ({}: {}; this build: {}); use a fresh --out, or the build that made them",
+            out.display(),
+            report::CODE_FILE,
+            previous.trim(),
+            report::code().trim()
+        ),
+        Err(_) if config_path.exists() => bail!(
+            "{} holds results of a build that did not record itself (no {}); use a fresh --out",
+            out.display(),
+            report::CODE_FILE
+        ),
+        _ => {}
+    }
+    scenarios::write_atomically(&code_path, report::code().as_bytes())?;
     scenarios::write_atomically(&config_path, resolved.as_bytes())?;
     let started = Instant::now();
     run_sweep(&config, &args.cache, &out, args.shard)?;

@@ -24,6 +24,35 @@ const PAPER_TABLE: [(&str, [f64; 5]); 3] = [
 const PAPER_OBJECTS: [Object; 5] =
     [Object::Eggplant, Object::Banana, Object::Lego, Object::Screwdriver, Object::Hammer];
 
+/// The file of a result folder that names the build that made its results.
+pub const CODE_FILE: &str = "code.txt";
+
+/// What [`CODE_FILE`] holds for this build: the version and the code fingerprint.
+pub fn code() -> String {
+    format!("{} {}\n", env!("CARGO_PKG_VERSION"), super::grid::CODE_FINGERPRINT)
+}
+
+/// The build that made the results of `dirs`, as their [`CODE_FILE`]s name it; refuses folders
+/// of different builds. None when no folder recorded one.
+fn code_of(dirs: &[PathBuf]) -> Result<Option<String>> {
+    let mut found: Option<(String, &PathBuf)> = None;
+    for dir in dirs {
+        let Ok(code) = std::fs::read_to_string(dir.join(CODE_FILE)) else { continue };
+        match &found {
+            Some((first, from)) if *first != code => bail!(
+                "{} and {} were made by different builds ({} against {}); aggregate one build's results",
+                from.display(),
+                dir.display(),
+                first.trim(),
+                code.trim()
+            ),
+            Some(_) => {}
+            None => found = Some((code, dir)),
+        }
+    }
+    Ok(found.map(|(code, _)| code.trim().to_owned()))
+}
+
 /// A row of the sweep's `trials.csv`: the cell's columns, then the trial's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CellTrial {
@@ -243,7 +272,11 @@ fn copy_if_missing(from: &Path, to: &Path) -> Result<()> {
 /// Writes the report of the cells in `dirs` into `out`.
 pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
     let (config, cells) = read_cells(dirs)?;
+    let code = code_of(dirs)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    if let Some(code) = &code {
+        scenarios::write_atomically(&out.join(CODE_FILE), format!("{code}\n").as_bytes())?;
+    }
     let plan = Plan::new(&config);
     let missing: Vec<String> = plan.cells.iter().filter(|c| !cells.contains_key(c)).map(Cell::id).collect();
 
@@ -398,14 +431,20 @@ fn report_md(
         n => format!(" for each of {n} training seeds, pooled below"),
     };
     let mut md = format!("# JIF bench sweep ({:?} preset)\n\n", config.preset);
+    // The build that made the cells, which need not be the one writing the report.
+    let build = match std::fs::read_to_string(out.join(CODE_FILE)) {
+        Ok(code) => match code.trim().split_once(' ') {
+            Some((version, fingerprint)) => format!("JIF bench {version} (code fingerprint {fingerprint}; "),
+            None => format!("JIF bench ({}; ", code.trim()),
+        },
+        Err(_) => format!("A build that did not record its code (no {CODE_FILE}; "),
+    };
     let _ = writeln!(
         md,
-        "JIF bench {} (code fingerprint {}; candle 0.11.1, MuJoCo 3.17.0). {} cells, {} trials each{seeds}; evaluation seeds are \
+        "{build}candle 0.11.1, MuJoCo 3.17.0). {} cells, {} trials each{seeds}; evaluation seeds are \
          `episode_seed({}, {}, object, trial)`, disjoint from demo and training seeds; every row of \
          trials.csv records its seed. {} artifacts or trials at a time, the cores shared among them \
          (CANDLE_NUM_THREADS={}, RAYON_NUM_THREADS={}).\n",
-        env!("CARGO_PKG_VERSION"),
-        super::grid::CODE_FINGERPRINT,
         cells.len(),
         config.trials,
         if config.validation_states { "validation" } else { "eval" },
