@@ -435,17 +435,22 @@ mod tests {
             .collect()
     }
 
+    /// The quick preset's curve at 10 demos alone, without the ablation.
+    fn ten_demos() -> SweepConfig {
+        SweepConfig {
+            robot_demos: vec![10],
+            tactile_ablation: false,
+            ..SweepConfig::preset(Preset::Quick).expect("quick")
+        }
+    }
+
     fn insert(cells: &mut BTreeMap<Cell, CellResult>, cell: Cell, outcomes: &[bool], first_seed: u64) {
         cells.insert(cell.clone(), CellResult { cell, trials: trials(outcomes, first_seed) });
     }
 
     #[test]
     fn trials_pair_at_the_same_state_under_the_same_training_seed() {
-        let config = SweepConfig {
-            robot_demos: vec![10],
-            tactile_ablation: false,
-            ..SweepConfig::preset(Preset::Quick).expect("quick")
-        };
+        let config = ten_demos();
         let jif = grasp(Method::DpJif, Object::Eggplant, 10);
         let dp = grasp(Method::Dp, Object::Eggplant, 10);
         let mut cells = BTreeMap::new();
@@ -478,11 +483,7 @@ mod tests {
 
     #[test]
     fn a_shift_at_shared_states_is_significant_where_the_intervals_overlap() {
-        let config = SweepConfig {
-            robot_demos: vec![10],
-            tactile_ablation: false,
-            ..SweepConfig::preset(Preset::Quick).expect("quick")
-        };
+        let config = ten_demos();
         // 100 states: DP succeeds at 10 of them, JIF at those and 12 more. The Wilson intervals
         // overlap (15-31% against 6-17%), but no state went DP's way alone.
         let dp: Vec<bool> = (0..100).map(|i| i < 10).collect();
