@@ -5,7 +5,7 @@ mod common;
 use candle_core::{DType, Device, Tensor};
 use common::tiny_encoder;
 use policies::PolicyError;
-use policies::models::encoder::{CnnConfig, EncoderInput, Pooling, ViTacT};
+use policies::models::encoder::{CnnConfig, EncoderConfig, EncoderInput, Pooling, ViTacT};
 use policies::models::observation::{BaselineConfig, EncoderSetup, TactileNorm};
 use policies::models::policy::PolicyConfig;
 use policies::params::Params;
@@ -224,14 +224,19 @@ fn baseline_training_resumes_bit_for_bit_and_the_policy_acts() {
     assert!(runner.reset(2, 0).is_err(), "only two task labels");
 }
 
+/// A tiny ViTacT and its initial weights, standing in for a pre-trained encoder.
+fn pretrained_encoder() -> (EncoderConfig, BTreeMap<String, Tensor>) {
+    let encoder_config = tiny_encoder(true, true);
+    let params = Params::new(4, &Device::Cpu);
+    ViTacT::new(&encoder_config, params.var_builder()).expect("encoder");
+    (encoder_config, params.tensors().expect("weights"))
+}
+
 #[test]
 fn a_fine_tuned_encoder_at_a_scaled_rate_moves_less_from_its_pre_trained_weights() {
     let tmp = tempfile::tempdir().expect("dir");
     let frames = Grey::new();
-    let encoder_config = tiny_encoder(true, true);
-    let params = Params::new(4, &Device::Cpu);
-    ViTacT::new(&encoder_config, params.var_builder()).expect("encoder");
-    let pretrained = params.tensors().expect("weights");
+    let (encoder_config, pretrained) = pretrained_encoder();
     let base = config(EncoderSetup::FineTuned(encoder_config.clone()), &frames);
     // How far the trained policy's encoder ended from its pre-trained weights.
     let moved = |scale: f64| -> f64 {
@@ -268,10 +273,7 @@ fn a_fine_tuned_encoder_at_a_scaled_rate_moves_less_from_its_pre_trained_weights
 fn a_frozen_encoder_caches_its_latents_and_needs_all_its_weights() {
     let tmp = tempfile::tempdir().expect("dir");
     let frames = Grey::new();
-    let encoder_config = tiny_encoder(true, true);
-    let params = Params::new(4, &Device::Cpu);
-    ViTacT::new(&encoder_config, params.var_builder()).expect("encoder");
-    let encoder_weights = params.tensors().expect("weights");
+    let (encoder_config, encoder_weights) = pretrained_encoder();
     let base = config(EncoderSetup::Frozen(encoder_config.clone()), &frames);
     let cfg = TrainConfig { schedule: Schedule { steps: 3, ..base.schedule }, ..base };
     let out = tmp.path().join("frozen");
