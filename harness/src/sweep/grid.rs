@@ -83,7 +83,10 @@ pub struct PolicyKey {
     pub fine_tune: bool,
     /// A fine-tuned encoder's learning rate as a share of the policy's; left out of the key at 1,
     /// so that the keys of sweeps from before it stay.
-    #[serde(default = "full_rate", skip_serializing_if = "is_full_rate")]
+    #[serde(
+        default = "policies::training::policy::full_rate",
+        skip_serializing_if = "policies::training::policy::is_full_rate"
+    )]
     pub encoder_lr_scale: f64,
     pub data: String,
     pub demos: usize,
@@ -107,14 +110,6 @@ impl PolicyKey {
     pub fn trains_end_to_end(&self) -> bool {
         trains_end_to_end(&self.encoder, self.fine_tune)
     }
-}
-
-fn full_rate() -> f64 {
-    1.0
-}
-
-fn is_full_rate(scale: &f64) -> bool {
-    *scale == 1.0
 }
 
 /// The DP baseline's CNNs always train with the policy; a pre-trained encoder when fine-tuned.

@@ -48,11 +48,14 @@ pub struct TrainConfig {
     pub encoder_lr_scale: f64,
 }
 
-fn full_rate() -> f64 {
+/// The default encoder learning-rate share, for serde: the policy's own rate.
+pub fn full_rate() -> f64 {
     1.0
 }
 
-fn is_full_rate(scale: &f64) -> bool {
+/// Whether a share is the default, for serde's `skip_serializing_if`: configs and keys written
+/// before the share existed stay byte for byte.
+pub fn is_full_rate(scale: &f64) -> bool {
     *scale == 1.0
 }
 
