@@ -169,6 +169,15 @@ fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_t
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success() && stderr.contains("holds results of other code"), "{stderr}");
     assert_eq!(read(&shards[1].join("code.txt")), "0.1.0 0123456789abcdef\n", "left as it was");
+    // Folders that recorded no build, merged where a report of a recorded one was: the merged
+    // report names none, rather than the build its folder held before.
+    for dir in &shards {
+        std::fs::remove_file(dir.join("code.txt")).expect("remove");
+    }
+    harness(&["aggregate", dirs[0], dirs[1], "--out", merged.to_str().expect("utf-8")]).expect("aggregate");
+    assert!(!merged.join("code.txt").exists(), "no stale build record");
+    let unrecorded = read(&merged.join("report.md"));
+    assert!(unrecorded.contains("A build that did not record its code (no code.txt;"), "{unrecorded}");
 }
 
 #[test]

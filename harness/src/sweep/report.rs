@@ -274,8 +274,15 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
     let (config, cells) = read_cells(dirs)?;
     let code = code_of(dirs)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    if let Some(code) = &code {
-        scenarios::write_atomically(&out.join(CODE_FILE), format!("{code}\n").as_bytes())?;
+    // The out folder names the build of the cells it reports, or none when they did not record one.
+    match &code {
+        Some(code) => scenarios::write_atomically(&out.join(CODE_FILE), format!("{code}\n").as_bytes())?,
+        None => match std::fs::remove_file(out.join(CODE_FILE)) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(e).with_context(|| format!("removing the stale {}", out.join(CODE_FILE).display()));
+            }
+            _ => {}
+        },
     }
     let plan = Plan::new(&config);
     let missing: Vec<String> = plan.cells.iter().filter(|c| !cells.contains_key(c)).map(Cell::id).collect();
@@ -361,7 +368,9 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
     if config.training_seeds > 1 {
         comparisons.push_str(&seeds_md(&config, &cells));
     }
-    let report = report_md(&config, &pooled, &comparisons, generalization.as_deref(), &missing, &timings, out);
+    let sections =
+        Sections { build: code.as_deref(), comparisons, generalization: generalization.as_deref(), missing: &missing };
+    let report = report_md(&config, &pooled, &sections, &timings, out);
     Ok(scenarios::write_atomically(&out.join("report.md"), report.as_bytes())?)
 }
 
@@ -417,27 +426,36 @@ fn seeds_md(config: &SweepConfig, cells: &BTreeMap<Cell, CellResult>) -> String 
     md
 }
 
+/// What [`write`] gathers for `report.md` beyond the config and the cells.
+struct Sections<'a> {
+    /// The build that made the cells (its version and code fingerprint), which need not be the
+    /// one writing the report; None when their folders did not record one.
+    build: Option<&'a str>,
+    /// The claims, the paired comparisons and, over several training seeds, the seeds table.
+    comparisons: String,
+    generalization: Option<&'a str>,
+    missing: &'a [String],
+}
+
 fn report_md(
     config: &SweepConfig,
     cells: &BTreeMap<Cell, CellResult>,
-    comparisons: &str,
-    generalization: Option<&str>,
-    missing: &[String],
+    sections: &Sections,
     timings: &Timings,
     out: &Path,
 ) -> String {
+    let Sections { build, comparisons, generalization, missing } = sections;
     let seeds = match config.training_seeds {
         1 => String::new(),
         n => format!(" for each of {n} training seeds, pooled below"),
     };
     let mut md = format!("# JIF bench sweep ({:?} preset)\n\n", config.preset);
-    // The build that made the cells, which need not be the one writing the report.
-    let build = match std::fs::read_to_string(out.join(CODE_FILE)) {
-        Ok(code) => match code.trim().split_once(' ') {
+    let build = match *build {
+        Some(code) => match code.split_once(' ') {
             Some((version, fingerprint)) => format!("JIF bench {version} (code fingerprint {fingerprint}; "),
-            None => format!("JIF bench ({}; ", code.trim()),
+            None => format!("JIF bench ({code}; "),
         },
-        Err(_) => format!("A build that did not record its code (no {CODE_FILE}; "),
+        None => format!("A build that did not record its code (no {CODE_FILE}; "),
     };
     let _ = writeln!(
         md,
