@@ -37,6 +37,10 @@ pub struct EvalArgs {
     /// Rollout GIFs written for the first N trials.
     #[arg(long, default_value_t = 2)]
     gifs: u64,
+    /// Step-by-step traces (`traces/trial_<i>.csv`: the TCP, the object, the hole, the action and
+    /// the load on the pads at every control step) written for the first N trials.
+    #[arg(long, default_value_t = 0)]
+    traces: u64,
     /// Trials run side by side (default: all cores). The results do not depend on it.
     #[arg(long)]
     threads: Option<usize>,
@@ -74,7 +78,65 @@ pub struct EvalPlan {
     /// Trials whose rollout is written as `trial_<i>.gif` into `gif_dir`.
     pub gifs: u64,
     pub gif_dir: Option<PathBuf>,
+    /// Trials whose steps are written as `trial_<i>.csv` into `trace_dir`.
+    pub traces: u64,
+    pub trace_dir: Option<PathBuf>,
     pub threads: usize,
+}
+
+/// One control step of a traced trial: what the robot and the scene were when the policy acted,
+/// and what it commanded. Metres, radians, and the gripper's closure in [0, 1].
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TraceStep {
+    pub step: usize,
+    pub tcp_x: f64,
+    pub tcp_y: f64,
+    pub tcp_z: f64,
+    pub tcp_yaw: f64,
+    /// Opening between the pads, metres.
+    pub opening: f64,
+    pub object_x: f64,
+    pub object_y: f64,
+    pub object_z: f64,
+    pub object_yaw: f64,
+    /// The peg hole's centre (zero without a fixture).
+    pub hole_x: f64,
+    pub hole_y: f64,
+    /// The end-effector delta and gripper closure executed: the policy's, within the action limits.
+    pub action_dx: f64,
+    pub action_dy: f64,
+    pub action_dz: f64,
+    pub action_dyaw: f64,
+    pub action_gripper: f64,
+    /// Sum of both pads' taxel readings.
+    pub tactile_load: f64,
+}
+
+impl TraceStep {
+    fn new(step: usize, observation: &Observation, environment: [f64; 6], action: &Action) -> Self {
+        let [tcp_x, tcp_y, tcp_z, tcp_yaw, opening] = observation.proprio.to_array();
+        let [object_x, object_y, object_z, object_yaw, hole_x, hole_y] = environment;
+        Self {
+            step,
+            tcp_x,
+            tcp_y,
+            tcp_z,
+            tcp_yaw,
+            opening,
+            object_x,
+            object_y,
+            object_z,
+            object_yaw,
+            hole_x,
+            hole_y,
+            action_dx: action.dx,
+            action_dy: action.dy,
+            action_dz: action.dz,
+            action_dyaw: action.dyaw,
+            action_gripper: action.gripper,
+            tactile_load: observation.tactile.sums().iter().sum(),
+        }
+    }
 }
 
 pub fn policy_file(path: &Path) -> PathBuf {
@@ -106,6 +168,8 @@ fn run_trials(plan: &EvalPlan, trials: &[u64], bar: &ProgressBar) -> Result<Vec<
         runner.reset(task_label(plan.task), seed)?;
         let keep_gif = trial < plan.gifs && plan.gif_dir.is_some();
         let mut gif_frames = Vec::new();
+        let keep_trace = trial < plan.traces && plan.trace_dir.is_some();
+        let mut trace = Vec::new();
         let row = loop {
             if keep_gif {
                 gif_frames.push(RgbImage::hstack(&observation.images).upscale(2));
@@ -124,6 +188,10 @@ fn run_trials(plan: &EvalPlan, trials: &[u64], bar: &ProgressBar) -> Result<Vec<
             let action = targets.decode(output.map(f64::from), env.ee_target()?);
             let action =
                 Action::from_slice(&action).with_context(|| format!("the policy's action in trial {trial}"))?;
+            if keep_trace {
+                let executed = env.config().action.clamp(action);
+                trace.push(TraceStep::new(trace.len(), &observation, env.environment_state()?, &executed));
+            }
             let (next, info) = env.step(&action)?;
             observation = next;
             if info.outcome.is_done() {
@@ -140,6 +208,9 @@ fn run_trials(plan: &EvalPlan, trials: &[u64], bar: &ProgressBar) -> Result<Vec<
         if let (true, Some(dir)) = (keep_gif, &plan.gif_dir) {
             write_gif(&dir.join(format!("trial_{trial}.gif")), &gif_frames)?;
         }
+        if let (true, Some(dir)) = (keep_trace, &plan.trace_dir) {
+            scenarios::write_csv(&dir.join(format!("trial_{trial}.csv")), &trace)?;
+        }
         rows.push(row);
         bar.inc(1);
     }
@@ -152,7 +223,7 @@ pub fn evaluate(plan: &EvalPlan, bar: &ProgressBar) -> Result<Vec<Trial>> {
         bail!("--trials {} must be in 1..={MAX_TRIALS}", plan.trials);
     }
     plan.task.check_object(plan.object)?;
-    if let Some(dir) = &plan.gif_dir {
+    for dir in [&plan.gif_dir, &plan.trace_dir].into_iter().flatten() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let threads = plan.threads.clamp(1, plan.trials as usize);
@@ -196,6 +267,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
         actions_executed: args.actions_executed,
         gifs: args.gifs,
         gif_dir: Some(args.out.clone()),
+        traces: args.traces,
+        trace_dir: (args.traces > 0).then(|| args.out.join("traces")),
         threads,
     };
     let bar =

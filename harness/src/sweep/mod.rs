@@ -328,6 +328,8 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
                 actions_executed: None,
                 gifs: config.gifs_per_cell,
                 gif_dir: (config.gifs_per_cell > 0).then(|| out.join("gifs").join(cell.id())),
+                traces: 0,
+                trace_dir: None,
                 threads: config.threads,
             };
             let trials = evaluate(&eval, &eval_bar)?;
