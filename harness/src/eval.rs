@@ -85,7 +85,7 @@ pub struct EvalPlan {
 }
 
 /// One control step of a traced trial: what the robot and the scene were when the policy acted,
-/// and what it commanded. Metres, radians, and the gripper's closure in [0, 1].
+/// and the action executed. Metres, radians, and the gripper's closure in [0, 1].
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TraceStep {
     pub step: usize,

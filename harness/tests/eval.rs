@@ -1,9 +1,6 @@
 //! `harness eval` on a policy trained for two steps: its traces hold every control step of the
 //! trials asked for, as `trials.csv` counts them.
 
-use std::path::Path;
-use std::process::Command;
-
 /// A trace's columns, as a user reads them: `read_csv` checks the header against these fields.
 #[derive(Debug, serde::Deserialize)]
 #[allow(dead_code)]
@@ -38,26 +35,23 @@ struct Trial {
     failure: String,
 }
 
-fn succeeds(args: &[&str], dir: &Path) {
-    let output = Command::new(env!("CARGO_BIN_EXE_harness"))
-        .args(args)
-        .current_dir(dir)
-        .env("CANDLE_NUM_THREADS", "1")
-        .output()
-        .expect("run harness");
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+/// Runs a harness command in this process, as `harness::run` parses the command line.
+fn harness(args: &[&str]) {
+    harness::run(std::iter::once("harness").chain(args.iter().copied())).unwrap_or_else(|e| panic!("{e:#}"));
 }
 
 #[test]
 fn traces_record_every_step_of_the_first_trials() {
     let tmp = tempfile::tempdir().expect("dir");
     let dir = tmp.path();
-    let demos = ["demos", "--style", "teleop", "--objects", "eggplant", "--per-object", "2", "--image-size", "16"];
-    succeeds(&[&demos[..], &["--out", "demos"]].concat(), dir);
-    let train = ["train", "--encoder", "state", "--data", "demos", "--demos", "1", "--val-episodes", "1"];
-    succeeds(&[&train[..], &["--steps", "2", "--out", "policy"]].concat(), dir);
-    let eval = ["eval", "--policy", "policy", "--trials", "2", "--gifs", "0", "--traces", "1", "--out", "eval"];
-    succeeds(&eval, dir);
+    let path = |name: &str| dir.join(name).to_str().expect("a UTF-8 temporary path").to_owned();
+    let (demos, policy, eval) = (path("demos"), path("policy"), path("eval"));
+    let make_demos = ["demos", "--style", "teleop", "--objects", "eggplant", "--per-object", "2", "--image-size", "16"];
+    harness(&[&make_demos[..], &["--out", &demos]].concat());
+    let train = ["train", "--encoder", "state", "--demos", "1", "--val-episodes", "1", "--steps", "2"];
+    harness(&[&train[..], &["--data", &demos, "--out", &policy]].concat());
+    let evaluate = ["eval", "--trials", "2", "--gifs", "0", "--traces", "1"];
+    harness(&[&evaluate[..], &["--policy", &policy, "--out", &eval]].concat());
     let trials: Vec<Trial> =
         scenarios::read_csv(&dir.join("eval/trials.csv")).expect("trials.csv").into_iter().map(|(_, t)| t).collect();
     let trace: Vec<TraceStep> = scenarios::read_csv(&dir.join("eval/traces/trial_0.csv"))
