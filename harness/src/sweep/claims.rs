@@ -213,7 +213,7 @@ pub fn check(config: &SweepConfig, cells: &BTreeMap<Cell, CellResult>) -> Vec<Cl
 
     if config.tactile_ablation {
         let pairs: Vec<(usize, Comparison)> = config
-            .ablation_demos
+            .peg_ablation_demos
             .iter()
             .filter_map(|&d| Some((d, Comparison::of(cells, &peg(true, d), &peg(false, d))?)))
             .collect();
@@ -298,11 +298,10 @@ pub fn paired_md(config: &SweepConfig, cells: &BTreeMap<Cell, CellResult>) -> St
         }
     }
     if config.tactile_ablation {
-        for &d in &config.ablation_demos {
-            let grasp_touch = |tactile| Cell::new(Method::DpJif, tactile, Task::Grasp, in_distribution, d);
-            let tasks = [(grasp_touch(true), grasp_touch(false), "grasp"), (peg(true, d), peg(false, d), "peg")];
-            for (with, without, task) in tasks {
-                if let Some(c) = Comparison::of(cells, &with, &without) {
+        for (task, object) in [(Task::Grasp, in_distribution), (Task::Peg, Object::Peg)] {
+            for &d in config.ablation_demos_of(task) {
+                let touch = |tactile| Cell::new(Method::DpJif, tactile, task, object, d);
+                if let Some(c) = Comparison::of(cells, &touch(true), &touch(false)) {
                     rows.push((d, format!("DP + JIF with touch against without, {task}"), c));
                 }
             }
@@ -368,7 +367,7 @@ mod tests {
             }
         }
         for tactile in [false, true] {
-            cells.extend([result(peg(tactile, 20), successes)]);
+            cells.extend([result(peg(tactile, 100), successes)]);
         }
         cells
     }
@@ -409,7 +408,10 @@ mod tests {
         assert!(claims.iter().any(|c| c.evidence == "on 2 of 5 objects at 50 demos (eggplant, screwdriver)"));
         // Touch: the same rate with and without does not hold; 12/15 against 2/15 holds.
         assert_eq!(verdict(&claims, "Touch"), Verdict::DoesNotHold);
+        // The peg's cells at the grasp's ablation count are not the peg's ablation.
         cells.extend([result(peg(true, 20), 12), result(peg(false, 20), 2)]);
+        assert_eq!(verdict(&check(&config, &cells), "Touch"), Verdict::DoesNotHold);
+        cells.extend([result(peg(true, 100), 12), result(peg(false, 100), 2)]);
         assert_eq!(verdict(&check(&config, &cells), "Touch"), Verdict::Holds);
         // A fall anywhere along a curve is named.
         assert_eq!(verdict(&check(&config, &cells), "Every method"), Verdict::Holds);

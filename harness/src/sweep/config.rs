@@ -106,8 +106,10 @@ pub struct SweepConfig {
     pub validation_states: bool,
     /// Run the tactile ablation (DP + JIF without vs with touch, on grasp and on peg-in-hole).
     pub tactile_ablation: bool,
-    /// Robot demo counts of the tactile ablation.
+    /// Robot demo counts of the tactile ablation on the grasp.
     pub ablation_demos: Vec<usize>,
+    /// Robot demo counts of the tactile ablation on peg-in-hole.
+    pub peg_ablation_demos: Vec<usize>,
     /// Human peg-in-hole demonstrations for the ablation's pre-training.
     pub human_peg_demos: usize,
     /// `small` (CPU) or `paper` model sizes.
@@ -249,8 +251,12 @@ impl SweepConfig {
         if self.robot_demos.is_empty() || self.robot_demos.contains(&0) {
             bail!("config `robot_demos` must list positive counts");
         }
-        if self.tactile_ablation && (self.ablation_demos.is_empty() || self.ablation_demos.contains(&0)) {
-            bail!("config `ablation_demos` must list positive counts");
+        for (name, counts) in
+            [("ablation_demos", &self.ablation_demos), ("peg_ablation_demos", &self.peg_ablation_demos)]
+        {
+            if self.tactile_ablation && (counts.is_empty() || counts.contains(&0)) {
+                bail!("config `{name}` must list positive counts");
+            }
         }
         if self.tactile_ablation && self.human_peg_demos < 2 {
             bail!("config `human_peg_demos` must be at least 2");
@@ -271,6 +277,7 @@ impl SweepConfig {
         twice("methods", &self.methods)?;
         twice("robot_demos", &self.robot_demos)?;
         twice("ablation_demos", &self.ablation_demos)?;
+        twice("peg_ablation_demos", &self.peg_ablation_demos)?;
         let bounded = [
             ("human_demos_per_object", self.human_demos_per_object as u64, crate::demos::MAX_PER_OBJECT as u64),
             ("human_peg_demos", self.human_peg_demos as u64, crate::demos::MAX_PER_OBJECT as u64),
@@ -292,7 +299,12 @@ impl SweepConfig {
                 bail!("config `{name}` {value} must be at most {max}");
             }
         }
-        let counts = self.robot_demos.iter().chain(&self.ablation_demos).chain([&self.generalization_demos]);
+        let counts = self
+            .robot_demos
+            .iter()
+            .chain(&self.ablation_demos)
+            .chain(&self.peg_ablation_demos)
+            .chain([&self.generalization_demos]);
         if let Some(count) = counts.copied().find(|&c| c > crate::demos::MAX_PER_OBJECT) {
             bail!("config robot demo count {count} must be at most {}", crate::demos::MAX_PER_OBJECT);
         }
@@ -314,6 +326,14 @@ impl SweepConfig {
         (self.probe_demos / 3).max(1)
     }
 
+    /// The robot demo counts of the tactile ablation on `task`.
+    pub fn ablation_demos_of(&self, task: Task) -> &[usize] {
+        match task {
+            Task::Grasp => &self.ablation_demos,
+            Task::Peg => &self.peg_ablation_demos,
+        }
+    }
+
     /// The largest robot demo count any policy of `task` needs.
     pub fn robot_demos_needed(&self, task: Task) -> usize {
         match task {
@@ -323,7 +343,7 @@ impl SweepConfig {
                     if self.tactile_ablation { self.ablation_demos.iter().copied().max().unwrap_or(1) } else { 1 };
                 curve.max(self.generalization_demos).max(ablation)
             }
-            Task::Peg => self.ablation_demos.iter().copied().max().unwrap_or(1),
+            Task::Peg => self.peg_ablation_demos.iter().copied().max().unwrap_or(1),
         }
     }
 }
@@ -393,6 +413,8 @@ mod tests {
         assert!(err("objects = [\"teapot\"]").contains("teapot"));
         assert!(err("image_size = 1024").contains("image_size"));
         assert!(err("robot_demos = [0]").contains("robot_demos"));
+        assert!(err("peg_ablation_demos = []").contains("`peg_ablation_demos` must list positive counts"));
+        assert!(err("peg_ablation_demos = [3, 3]").contains("`peg_ablation_demos` lists 3 twice"));
         assert!(err("trials = \"many\"").contains("trials"));
         assert!(err("objects = [\"eggplant\", \"eggplant\"]").contains("`objects` lists Eggplant twice"));
         assert!(err("robot_demos = [5, 5]").contains("`robot_demos` lists 5 twice"));

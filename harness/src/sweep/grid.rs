@@ -235,7 +235,7 @@ impl Plan {
         if config.tactile_ablation {
             for (task, object) in [(Task::Grasp, in_distribution), (Task::Peg, Object::Peg)] {
                 for tactile in [false, true] {
-                    for &demos in &config.ablation_demos {
+                    for &demos in config.ablation_demos_of(task) {
                         first_seed.insert(Cell::new(Method::DpJif, tactile, task, object, demos));
                     }
                 }
@@ -429,6 +429,13 @@ mod tests {
         // Curve: 4 methods (the oracle too) x 5 counts; table: 4 x 4 more objects; ablation: 2
         // tasks x 2 touch conditions x 1 count, less the grasp cell without touch in the curve.
         assert_eq!(plan.cells.len(), 20 + 16 + 3);
+        // The peg's ablation runs at its own count (the paper's 100), not the grasp's 20.
+        for tactile in [false, true] {
+            assert!(plan.cells.contains(&Cell::new(Method::DpJif, tactile, Task::Peg, Object::Peg, 100)));
+            assert!(plan.cells.contains(&Cell::new(Method::DpJif, tactile, Task::Grasp, Object::Eggplant, 20)));
+            assert!(!plan.cells.contains(&Cell::new(Method::DpJif, tactile, Task::Peg, Object::Peg, 20)));
+        }
+        assert_eq!(config.robot_demos_needed(Task::Peg), 100);
         let of = |method| {
             let cell = Cell::new(method, false, Task::Grasp, Object::Eggplant, 50);
             plan.policy_of(&cell)

@@ -329,7 +329,7 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
                                 && c.tactile == tactile
                                 && c.task == task
                                 && c.object == object
-                                && config.ablation_demos.contains(&c.demos)
+                                && config.ablation_demos_of(task).contains(&c.demos)
                         })
                     })
                     .collect();
@@ -513,8 +513,9 @@ fn report_md(
     if config.tactile_ablation {
         md.push_str("\n## Tactile ablation\n\n![tactile](tactile.png)\n\n");
         md.push_str("| Task | touch | demos | successes | rate |\n|---|---|---|---|---|\n");
-        for (cell, result) in
-            cells.iter().filter(|(c, _)| c.method == Method::DpJif && config.ablation_demos.contains(&c.demos))
+        for (cell, result) in cells
+            .iter()
+            .filter(|(c, _)| c.method == Method::DpJif && config.ablation_demos_of(c.task).contains(&c.demos))
         {
             if cell.task == Task::Grasp && cell.object != config.objects[0] {
                 continue;
