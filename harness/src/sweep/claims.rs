@@ -213,7 +213,7 @@ pub fn check(config: &SweepConfig, cells: &BTreeMap<Cell, CellResult>) -> Vec<Cl
 
     if config.tactile_ablation {
         let pairs: Vec<(usize, Comparison)> = config
-            .peg_ablation_demos
+            .ablation_demos_of(Task::Peg)
             .iter()
             .filter_map(|&d| Some((d, Comparison::of(cells, &peg(true, d), &peg(false, d))?)))
             .collect();
