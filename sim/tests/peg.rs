@@ -9,6 +9,12 @@ use sim::{Env, StepInfo};
 
 /// How far above the peg's centre the fingers take it, metres (as the demonstrator does).
 const GRASP_ABOVE_CENTRE: f64 = 0.016;
+/// Half the peg's side, metres.
+const PEG_HALF: f64 = 0.015;
+/// Height of the peg's bottom above the fixture's top when it arrives over the hole, metres.
+const APPROACH_CLEARANCE: f64 = 0.005;
+/// How deep below the fixture's top the peg is pressed, metres (the demonstrator's target).
+const PRESS_DEPTH: f64 = 0.016;
 
 /// Steps towards `goal` (TCP x, y, z in metres) until within a millimetre, at most `n` steps.
 /// Returns the last step's information.
@@ -52,12 +58,12 @@ fn press_down_off_axis(offset: f64) -> (Outcome, f64) {
     let tcp = env.observe().expect("observe").proprio.position;
     let (peg, _) = env.object_pose().expect("pose");
     let hold = [peg[0] - tcp[0], peg[1] - tcp[1], tcp[2] - peg[2]];
-    let above = [hole[0] + offset - hold[0], hole[1] - hold[1], top_z + 0.005 + 0.015 + hold[2]];
+    let above = [hole[0] + offset - hold[0], hole[1] - hold[1], top_z + APPROACH_CLEARANCE + PEG_HALF + hold[2]];
     move_to(&mut env, above, 1.0, 30);
     // Down in 2 mm steps to 16 mm below the top, with the demonstrator's lighter insertion grip,
     // then pressing there, until the episode's success predicate (in the hole, held) says so.
-    let deepest = above[2] - 0.005 - 0.016;
-    let goals = (1..=10).map(|k| above[2] - 0.0021 * f64::from(k)).chain([deepest; 10]);
+    let deepest = above[2] - APPROACH_CLEARANCE - PRESS_DEPTH;
+    let goals = (1..=10).map(|k| above[2] + (deepest - above[2]) * f64::from(k) / 10.0).chain([deepest; 10]);
     let mut info = None;
     for z in goals {
         let step = move_to(&mut env, [above[0], above[1], z], 0.9, 1);

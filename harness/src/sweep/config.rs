@@ -336,14 +336,14 @@ impl SweepConfig {
 
     /// The largest robot demo count any policy of `task` needs.
     pub fn robot_demos_needed(&self, task: Task) -> usize {
+        let ablation = self.ablation_demos_of(task).iter().copied().max().unwrap_or(1);
         match task {
             Task::Grasp => {
                 let curve = self.robot_demos.iter().copied().max().unwrap_or(1);
-                let ablation =
-                    if self.tactile_ablation { self.ablation_demos.iter().copied().max().unwrap_or(1) } else { 1 };
+                let ablation = if self.tactile_ablation { ablation } else { 1 };
                 curve.max(self.generalization_demos).max(ablation)
             }
-            Task::Peg => self.peg_ablation_demos.iter().copied().max().unwrap_or(1),
+            Task::Peg => ablation,
         }
     }
 }
