@@ -36,7 +36,17 @@ fn harness(args: &[&str]) -> Result<(), String> {
 fn the_smoke_sweep_writes_its_report_resumes_after_a_kill_and_shards_aggregate_to_the_same_results() {
     let tmp = tempfile::tempdir().expect("dir");
     let (cache, straight) = (tmp.path().join("cache"), tmp.path().join("straight"));
-    succeeds(sweep(&straight, &cache, &[]));
+    let mut first = sweep(&straight, &cache, &[]);
+    let output = first.stdout(std::process::Stdio::piped()).output().expect("run harness");
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    // Off a terminal the progress bars are hidden; every policy trained and every cell evaluated
+    // still gets its line, counted against the stage's total.
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let trained = stdout.lines().filter(|l| l.starts_with("train ")).count();
+    assert!(trained > 0 && stdout.contains(&format!("train {trained}/{trained}: policy ")), "{stdout}");
+    let evaluated: Vec<&str> = stdout.lines().filter(|l| l.starts_with("eval ")).collect();
+    assert_eq!(evaluated.len(), 16, "{stdout}");
+    assert!(evaluated[15].starts_with("eval 16/16: ") && evaluated[15].contains("/2 (95% interval "), "{stdout}");
     for file in [
         "trials.csv",
         "summary.csv",

@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 #[derive(Debug, Args)]
 pub struct SweepArgs {
@@ -149,30 +149,52 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
 /// own, the cores shared out among the workers (one each when there are as many items as cores).
 /// The CPU presets' networks are small, so artifacts side by side keep the cores busier than one
 /// artifact on all of them. Each artifact's result does not depend on the threads it ran on. After a failure no further
-/// artifact is started, and the first error is returned.
+/// artifact is started, and the first error is returned. `finished` hears of each artifact made,
+/// with how many are made so far and how long it took.
 fn make_side_by_side<T: Sync>(
     items: &[T],
     workers: usize,
     bar: &ProgressBar,
     label: impl Fn(&T) -> String + Sync,
     make: impl Fn(&T) -> Result<()> + Sync,
+    finished: impl Fn(&T, usize, Duration) + Sync,
 ) -> Result<()> {
     let next = AtomicUsize::new(0);
+    let made = AtomicUsize::new(0);
     let failed = AtomicBool::new(false);
     let workers = workers.clamp(1, items.len().max(1));
     crate::workers::on_own_pools(workers, |_| -> Result<()> {
         while !failed.load(Ordering::SeqCst) {
             let Some(artifact) = items.get(next.fetch_add(1, Ordering::SeqCst)) else { break };
             bar.set_message(label(artifact));
+            let started = Instant::now();
             if let Err(error) = make(artifact) {
                 failed.store(true, Ordering::SeqCst);
                 return Err(error);
             }
+            finished(artifact, made.fetch_add(1, Ordering::SeqCst) + 1, started.elapsed());
             bar.inc(1);
         }
         Ok(())
     })?;
     Ok(())
+}
+
+/// What the progress lines call `artifact`: its label, and for an encoder the demos it learns from.
+fn describe(artifact: &Artifact, plan: &Plan) -> String {
+    match artifact {
+        Artifact::Encoder(e) => match plan.artifact(&e.data) {
+            Ok(data) => format!("{} on {}", artifact.label(), data.label()),
+            Err(_) => artifact.label(),
+        },
+        _ => artifact.label(),
+    }
+}
+
+/// Prints `line` above the progress bars, or alone where they are hidden (off a terminal, as in a
+/// CI log), so that a long stage says what it has finished either way.
+fn say(bar: &ProgressBar, line: &str) {
+    bar.suspend(|| println!("{line}"));
 }
 
 /// How much longer an optimiser step is when the CNNs or the encoder train with the policy than
@@ -268,7 +290,8 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
         }
     }
     for (stage, kind) in [("demos", 0), ("pretrain", 1), ("train", 2)] {
-        let mut items: Vec<&Artifact> = needed.iter().copied().filter(|a| a.stage() == kind).collect();
+        let mut items: Vec<&Artifact> =
+            needed.iter().copied().filter(|a| a.stage() == kind && !a.is_complete(cache)).collect();
         if items.is_empty() {
             continue;
         }
@@ -278,7 +301,18 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
         // Demo generation spreads over the threads itself; encoders and policies are made side
         // by side instead, one per thread.
         let workers = if kind == 0 { 1 } else { config.threads };
-        make_side_by_side(&items, workers, &stage_bar, |a| a.label(), |a| make(a, config, cache, &plan))?;
+        let total = items.len();
+        make_side_by_side(
+            &items,
+            workers,
+            &stage_bar,
+            |a| describe(a, &plan),
+            |a| make(a, config, cache, &plan),
+            |a, made, took| {
+                let line = format!("{stage} {made}/{total}: {} in {:.0} s", describe(a, &plan), took.as_secs_f64());
+                say(&stage_bar, &line)
+            },
+        )?;
         stage_bar.finish_and_clear();
         *timings.entry(stage.to_owned()).or_default() += started.elapsed().as_secs_f64();
         save_timings(&timings)?;
@@ -315,8 +349,9 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
         let started = Instant::now();
         let total_trials = pending.len() as u64 * config.trials;
         let eval_bar = bar(total_trials, "eval");
-        for cell in &pending {
+        for (done, cell) in pending.iter().enumerate() {
             eval_bar.set_message(cell.id());
+            let cell_started = Instant::now();
             let policy = plan.artifact(&plan.policy_of(cell))?.dir(cache);
             let eval = EvalPlan {
                 policy,
@@ -333,8 +368,23 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
                 threads: config.threads,
             };
             let trials = evaluate(&eval, &eval_bar)?;
+            let successes = trials.iter().filter(|t| t.success).count();
+            let (low, high) = reports::Tally::new(successes as u32, trials.len() as u32).wilson95();
             let result = CellResult { cell: (*cell).clone(), trials };
             scenarios::write_atomically(&cells_dir.join(cell.file_name()), &serde_json::to_vec_pretty(&result)?)?;
+            say(
+                &eval_bar,
+                &format!(
+                    "eval {}/{}: {} {successes}/{} (95% interval {:.1}-{:.1}%) in {:.0} s",
+                    done + 1,
+                    pending.len(),
+                    cell.id(),
+                    result.trials.len(),
+                    100.0 * low,
+                    100.0 * high,
+                    cell_started.elapsed().as_secs_f64()
+                ),
+            );
         }
         eval_bar.finish_and_clear();
         *timings.entry("eval".to_owned()).or_default() += started.elapsed().as_secs_f64();
@@ -423,6 +473,7 @@ mod tests {
     fn side_by_side_makes_every_item_once_and_stops_starting_items_after_a_failure() {
         let items: Vec<u32> = (0..9).collect();
         let made = Mutex::new(Vec::new());
+        let told = Mutex::new(Vec::new());
         let bar = ProgressBar::hidden();
         make_side_by_side(
             &items,
@@ -435,14 +486,23 @@ mod tests {
                 made.lock().map_err(|_| anyhow::anyhow!("poisoned"))?.push(i);
                 Ok(())
             },
+            |&i, count, _| told.lock().expect("lock").push((i, count)),
         )
         .expect("all made");
         let mut made = made.into_inner().expect("lock");
         made.sort();
         assert_eq!(made, items);
         assert_eq!(bar.position(), 9);
+        // Each item is told of once, and the counts run 1 to 9 whichever worker finished first.
+        let mut told = told.into_inner().expect("lock");
+        told.sort_by_key(|&(_, count)| count);
+        assert_eq!(told.iter().map(|&(_, count)| count).collect::<Vec<_>>(), (1..=9).collect::<Vec<_>>());
+        let mut told_items: Vec<u32> = told.iter().map(|&(i, _)| i).collect();
+        told_items.sort();
+        assert_eq!(told_items, items);
 
         let started = Mutex::new(Vec::new());
+        let finished = Mutex::new(Vec::new());
         let error = make_side_by_side(
             &items,
             1,
@@ -452,10 +512,12 @@ mod tests {
                 started.lock().map_err(|_| anyhow::anyhow!("poisoned"))?.push(i);
                 if i == 3 { bail!("item {i} failed") } else { Ok(()) }
             },
+            |&i, _, _| finished.lock().expect("lock").push(i),
         )
         .expect_err("a failure");
         assert_eq!(error.to_string(), "item 3 failed");
         assert_eq!(started.into_inner().expect("lock"), vec![0, 1, 2, 3]);
+        assert_eq!(finished.into_inner().expect("lock"), vec![0, 1, 2], "a failed item is not told of as made");
     }
 
     #[test]
