@@ -22,7 +22,7 @@ pub const MIN_PROBE_DEMOS: usize = 4;
 pub enum Preset {
     /// Every stage with tiny sizes, for CI (minutes).
     Smoke,
-    /// Meaningful curves, every cell trained to convergence: about two hours on a 2-core CPU.
+    /// Meaningful curves, 100 trials a cell: about two hours on a 2-core CPU.
     Quick,
     /// The paper's sizes, for a big machine.
     Paper,
