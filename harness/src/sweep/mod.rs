@@ -72,6 +72,13 @@ pub struct CellResult {
     pub trials: Vec<Trial>,
 }
 
+impl CellResult {
+    /// Successes out of trials.
+    pub fn tally(&self) -> reports::Tally {
+        reports::Tally::new(self.trials.iter().filter(|t| t.success).count() as u32, self.trials.len() as u32)
+    }
+}
+
 /// Wall time of each stage, in seconds, summed over the invocations that ran it.
 pub type Timings = BTreeMap<String, f64>;
 
@@ -149,15 +156,15 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
 /// own, the cores shared out among the workers (one each when there are as many items as cores).
 /// The CPU presets' networks are small, so artifacts side by side keep the cores busier than one
 /// artifact on all of them. Each artifact's result does not depend on the threads it ran on. After a failure no further
-/// artifact is started, and the first error is returned. `finished` hears of each artifact made,
-/// with how many are made so far and how long it took.
+/// artifact is started, and the first error is returned. `finished` hears of each artifact made:
+/// its label, how many are made so far and how long it took.
 fn make_side_by_side<T: Sync>(
     items: &[T],
     workers: usize,
     bar: &ProgressBar,
     label: impl Fn(&T) -> String + Sync,
     make: impl Fn(&T) -> Result<()> + Sync,
-    finished: impl Fn(&T, usize, Duration) + Sync,
+    finished: impl Fn(&str, usize, Duration) + Sync,
 ) -> Result<()> {
     let next = AtomicUsize::new(0);
     let made = AtomicUsize::new(0);
@@ -166,13 +173,14 @@ fn make_side_by_side<T: Sync>(
     crate::workers::on_own_pools(workers, |_| -> Result<()> {
         while !failed.load(Ordering::SeqCst) {
             let Some(artifact) = items.get(next.fetch_add(1, Ordering::SeqCst)) else { break };
-            bar.set_message(label(artifact));
+            let name = label(artifact);
+            bar.set_message(name.clone());
             let started = Instant::now();
             if let Err(error) = make(artifact) {
                 failed.store(true, Ordering::SeqCst);
                 return Err(error);
             }
-            finished(artifact, made.fetch_add(1, Ordering::SeqCst) + 1, started.elapsed());
+            finished(&name, made.fetch_add(1, Ordering::SeqCst) + 1, started.elapsed());
             bar.inc(1);
         }
         Ok(())
@@ -308,9 +316,8 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
             &stage_bar,
             |a| describe(a, &plan),
             |a| make(a, config, cache, &plan),
-            |a, made, took| {
-                let line = format!("{stage} {made}/{total}: {} in {:.0} s", describe(a, &plan), took.as_secs_f64());
-                say(&stage_bar, &line)
+            |name, made, took| {
+                say(&stage_bar, &format!("{stage} {made}/{total}: {name} in {:.0} s", took.as_secs_f64()))
             },
         )?;
         stage_bar.finish_and_clear();
@@ -367,19 +374,19 @@ fn run_sweep(config: &SweepConfig, cache: &Path, out: &Path, shard: Option<Shard
                 trace_dir: None,
                 threads: config.threads,
             };
-            let trials = evaluate(&eval, &eval_bar)?;
-            let successes = trials.iter().filter(|t| t.success).count();
-            let (low, high) = reports::Tally::new(successes as u32, trials.len() as u32).wilson95();
-            let result = CellResult { cell: (*cell).clone(), trials };
+            let result = CellResult { cell: (*cell).clone(), trials: evaluate(&eval, &eval_bar)? };
             scenarios::write_atomically(&cells_dir.join(cell.file_name()), &serde_json::to_vec_pretty(&result)?)?;
+            let tally = result.tally();
+            let (low, high) = tally.wilson95();
             say(
                 &eval_bar,
                 &format!(
-                    "eval {}/{}: {} {successes}/{} (95% interval {:.1}-{:.1}%) in {:.0} s",
+                    "eval {}/{}: {} {}/{} (95% interval {:.1}-{:.1}%) in {:.0} s",
                     done + 1,
                     pending.len(),
                     cell.id(),
-                    result.trials.len(),
+                    tally.successes,
+                    tally.trials,
                     100.0 * low,
                     100.0 * high,
                     cell_started.elapsed().as_secs_f64()
@@ -486,7 +493,7 @@ mod tests {
                 made.lock().map_err(|_| anyhow::anyhow!("poisoned"))?.push(i);
                 Ok(())
             },
-            |&i, count, _| told.lock().expect("lock").push((i, count)),
+            |name, count, _| told.lock().expect("lock").push((name.to_owned(), count)),
         )
         .expect("all made");
         let mut made = made.into_inner().expect("lock");
@@ -497,9 +504,9 @@ mod tests {
         let mut told = told.into_inner().expect("lock");
         told.sort_by_key(|&(_, count)| count);
         assert_eq!(told.iter().map(|&(_, count)| count).collect::<Vec<_>>(), (1..=9).collect::<Vec<_>>());
-        let mut told_items: Vec<u32> = told.iter().map(|&(i, _)| i).collect();
+        let mut told_items: Vec<String> = told.into_iter().map(|(name, _)| name).collect();
         told_items.sort();
-        assert_eq!(told_items, items);
+        assert_eq!(told_items, items.iter().map(u32::to_string).collect::<Vec<_>>());
 
         let started = Mutex::new(Vec::new());
         let finished = Mutex::new(Vec::new());
@@ -512,12 +519,12 @@ mod tests {
                 started.lock().map_err(|_| anyhow::anyhow!("poisoned"))?.push(i);
                 if i == 3 { bail!("item {i} failed") } else { Ok(()) }
             },
-            |&i, _, _| finished.lock().expect("lock").push(i),
+            |name, _, _| finished.lock().expect("lock").push(name.to_owned()),
         )
         .expect_err("a failure");
         assert_eq!(error.to_string(), "item 3 failed");
         assert_eq!(started.into_inner().expect("lock"), vec![0, 1, 2, 3]);
-        assert_eq!(finished.into_inner().expect("lock"), vec![0, 1, 2], "a failed item is not told of as made");
+        assert_eq!(finished.into_inner().expect("lock"), ["0", "1", "2"], "a failed item is not told of as made");
     }
 
     #[test]

@@ -144,10 +144,6 @@ impl SummaryRow {
     }
 }
 
-fn tally(result: &CellResult) -> Tally {
-    Tally::new(result.trials.iter().filter(|t| t.success).count() as u32, result.trials.len() as u32)
-}
-
 /// Each cell's trials over all its training seeds, under the first seed's cell. With one seed
 /// every cell is its own pool.
 fn pool(cells: &BTreeMap<Cell, CellResult>) -> BTreeMap<Cell, CellResult> {
@@ -197,7 +193,7 @@ fn series_over_demos(cells: &BTreeMap<Cell, CellResult>, name: String, select: i
         .iter()
         .filter(|(c, _)| select(c))
         .map(|(c, r)| {
-            let t = tally(r);
+            let t = r.tally();
             let (lo, hi) = t.wilson95();
             (c.demos as f64, t.rate(), lo, hi)
         })
@@ -222,7 +218,7 @@ fn generalization_md(config: &SweepConfig, cells: &BTreeMap<Cell, CellResult>) -
     let _ = writeln!(md, "|---|{}", "---|".repeat(header.len()));
     let lookup = |method: Method, object: Object| {
         let cell = Cell::new(method, false, Task::Grasp, object, config.generalization_demos);
-        cells.get(&cell).map(tally)
+        cells.get(&cell).map(CellResult::tally)
     };
     let best: Vec<Option<f64>> = config
         .objects
@@ -289,7 +285,7 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
 
     let trials: Vec<CellTrial> =
         cells.iter().flat_map(|(cell, result)| result.trials.iter().map(move |t| CellTrial::new(cell, t))).collect();
-    let summary: Vec<SummaryRow> = cells.iter().map(|(cell, result)| SummaryRow::new(cell, tally(result))).collect();
+    let summary: Vec<SummaryRow> = cells.iter().map(|(cell, result)| SummaryRow::new(cell, result.tally())).collect();
     scenarios::write_csv(&out.join("trials.csv"), &trials)?;
     scenarios::write_csv(&out.join("summary.csv"), &summary)?;
     // The figures, tables and claims read each cell pooled over its training seeds.
@@ -379,7 +375,7 @@ pub fn write(dirs: &[PathBuf], out: &Path) -> Result<()> {
 fn seeds_md(config: &SweepConfig, cells: &BTreeMap<Cell, CellResult>) -> String {
     let mut by_seed: BTreeMap<Cell, BTreeMap<u64, Tally>> = BTreeMap::new();
     for (cell, result) in cells {
-        by_seed.entry(cell.pooled()).or_default().insert(cell.training_seed, tally(result));
+        by_seed.entry(cell.pooled()).or_default().insert(cell.training_seed, result.tally());
     }
     let mut md = String::from(
         "## Training seeds\n\nEach cell's encoder and policy trained with each seed on the same demos, \
@@ -492,7 +488,7 @@ fn report_md(
         if cell.tactile || cell.task != Task::Grasp || cell.object != config.objects[0] {
             continue;
         }
-        let t = tally(result);
+        let t = result.tally();
         let (lo, hi) = t.wilson95();
         let _ = writeln!(
             md,
@@ -520,7 +516,7 @@ fn report_md(
             if cell.task == Task::Grasp && cell.object != config.objects[0] {
                 continue;
             }
-            let t = tally(result);
+            let t = result.tally();
             let touch = if cell.tactile { "human + robot" } else { "none" };
             let _ = writeln!(
                 md,
