@@ -40,6 +40,9 @@ pub enum FeatureSource {
     RandomEncoder { config: Box<EncoderConfig> },
     /// An encoder saved by `harness pretrain` (its folder or file).
     Encoder { name: String, path: PathBuf },
+    /// The same encoder's view tokens before its transformer fuses them (views x token_dim
+    /// features): what its CNNs see, beside what its latent keeps.
+    ViewTokens { name: String, path: PathBuf },
     /// The observation encoder of a trained policy (for the DP baseline, its learned CNNs).
     Policy { name: String, path: PathBuf },
 }
@@ -49,7 +52,7 @@ impl FeatureSource {
         match self {
             Self::Pixels { components } => format!("pixels (PCA {components})"),
             Self::RandomEncoder { .. } => "random encoder".into(),
-            Self::Encoder { name, .. } | Self::Policy { name, .. } => name.clone(),
+            Self::Encoder { name, .. } | Self::ViewTokens { name, .. } | Self::Policy { name, .. } => name.clone(),
         }
     }
 }
@@ -85,6 +88,9 @@ pub struct ProbeArgs {
     /// A pre-trained encoder as NAME=DIR (the folder of `harness pretrain`); repeatable.
     #[arg(long, value_name = "NAME=DIR")]
     encoder: Vec<String>,
+    /// A pre-trained encoder's view tokens, before its transformer fuses them, as NAME=DIR; repeatable.
+    #[arg(long, value_name = "NAME=DIR")]
+    view_tokens: Vec<String>,
     /// A trained policy as NAME=DIR (its observation encoder is probed); repeatable.
     #[arg(long, value_name = "NAME=DIR")]
     policy: Vec<String>,
@@ -126,6 +132,10 @@ impl ProbeArgs {
             let (name, path) = named(spec, "encoder")?;
             learned.push(FeatureSource::Encoder { name, path });
         }
+        for spec in &self.view_tokens {
+            let (name, path) = named(spec, "view-tokens")?;
+            learned.push(FeatureSource::ViewTokens { name, path });
+        }
         for spec in &self.policy {
             let (name, path) = named(spec, "policy")?;
             learned.push(FeatureSource::Policy { name, path });
@@ -152,7 +162,7 @@ impl ProbeArgs {
         }
         sources.extend(learned);
         if sources.is_empty() {
-            bail!("nothing to probe: name an --encoder or a --policy, or keep a reference");
+            bail!("nothing to probe: name an --encoder, --view-tokens or a --policy, or keep a reference");
         }
         Ok(ProbePlan {
             data: self.data,
@@ -169,7 +179,7 @@ impl ProbeArgs {
 /// its initial weights, or None when it holds none.
 pub fn random_like_first_encoder(learned: &[FeatureSource]) -> Result<Option<FeatureSource>> {
     let Some(path) = learned.iter().find_map(|s| match s {
-        FeatureSource::Encoder { path, .. } => Some(path),
+        FeatureSource::Encoder { path, .. } | FeatureSource::ViewTokens { path, .. } => Some(path),
         _ => None,
     }) else {
         return Ok(None);
@@ -233,6 +243,10 @@ fn features_of(source: &FeatureSource, frames: &Frames, train_rows: &[usize]) ->
         FeatureSource::Encoder { path, .. } => {
             let (_, encoder, _params) = load_encoder(&encoder_file(path), &Device::Cpu)?;
             encode_all(frames, |input| Ok(encoder.forward(input)?))
+        }
+        FeatureSource::ViewTokens { path, .. } => {
+            let (_, encoder, _params) = load_encoder(&encoder_file(path), &Device::Cpu)?;
+            encode_all(frames, |input| Ok(encoder.view_tokens(&input.images)?.flatten_from(1)?))
         }
         FeatureSource::Policy { path, .. } => {
             let file = crate::eval::policy_file(path);

@@ -73,6 +73,7 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
     let probe = tmp.path().join("probe");
     let encoder = |method: &str| format!("{method}={}", tmp.path().join(method).display());
     let (jif, tcl) = (encoder("jif"), encoder("tcl"));
+    let jif_tokens = format!("jif tokens={}", tmp.path().join("jif").display());
     let probe_arg = probe.to_str().expect("utf-8");
     let probe_args = |extra: &[&str]| -> Vec<String> {
         ["probe", "--data", data_arg, "--encoder", &jif, "--encoder", &tcl, "--out", probe_arg]
@@ -82,17 +83,21 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
             .collect()
     };
     let run_owned = |args: Vec<String>| run(&args.iter().map(String::as_str).collect::<Vec<_>>());
-    run_owned(probe_args(&["--test-episodes", "1"])).expect("probe");
+    run_owned(probe_args(&["--test-episodes", "1", "--view-tokens", &jif_tokens])).expect("probe");
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(probe.join("probe.json")).expect("probe.json")).expect("json");
     let results = report["results"].as_array().expect("results");
     let names: Vec<&str> = results.iter().filter_map(|r| r["name"].as_str()).collect();
-    assert_eq!(names, ["pixels (PCA 64)", "random encoder", "jif", "tcl"]);
+    assert_eq!(names, ["pixels (PCA 64)", "random encoder", "jif", "tcl", "jif tokens"]);
     for result in results {
         assert_eq!(result["r2"].as_array().map(Vec::len), Some(8), "{result}");
         let rank = result["spread"]["effective_rank"].as_f64().expect("rank");
-        assert!((1.0..=64.0).contains(&rank), "{result}");
+        let dims = result["spread"]["dims"].as_f64().expect("dims");
+        assert!(rank >= 1.0 && rank <= dims, "{result}");
     }
+    // The latent is 64 wide; the view tokens are the three views' 64-wide CNN tokens side by side.
+    let dims: Vec<u64> = results.iter().filter_map(|r| r["spread"]["dims"].as_u64()).collect();
+    assert_eq!(dims, [64, 64, 64, 64, 192]);
     assert!(probe.join("probe.png").is_file() && probe.join("probe.md").is_file());
     let err = run_owned(probe_args(&["--test-episodes", "3"])).expect_err("too few episodes to train on");
     assert!(err.contains("4 episodes, 3 held out"), "{err}");

@@ -298,9 +298,10 @@ impl ViTacT {
         &self.config
     }
 
-    /// The latent state x_t, [B, latent_dim].
-    pub fn forward(&self, input: &EncoderInput) -> Result<Tensor> {
-        let dims = input.images.dims();
+    /// The camera views' tokens before the transformer fuses them, [B, views, token_dim]: what the
+    /// CNNs see, for probing where a representation loses it.
+    pub fn view_tokens(&self, images: &Tensor) -> Result<Tensor> {
+        let dims = images.dims();
         let &[b, views, 3, _, _] = dims else {
             return Err(PolicyError::Shape {
                 name: "images",
@@ -315,15 +316,21 @@ impl ViTacT {
                 expected: format!("{} views", self.config.views),
             });
         }
-        let view_tokens = if self.config.shared_cnn {
-            let flat = input.images.reshape((b * views, 3, dims[3], dims[4]))?;
-            self.cnns[0].forward(&flat)?.reshape((b, views, ()))?
+        if self.config.shared_cnn {
+            let flat = images.reshape((b * views, 3, dims[3], dims[4]))?;
+            Ok(self.cnns[0].forward(&flat)?.reshape((b, views, ()))?)
         } else {
             let per_view = (0..views)
-                .map(|v| self.cnns[v].forward(&input.images.narrow(1, v, 1)?.squeeze(1)?))
+                .map(|v| self.cnns[v].forward(&images.narrow(1, v, 1)?.squeeze(1)?))
                 .collect::<Result<Vec<_>>>()?;
-            Tensor::stack(&per_view, 1)?
-        };
+            Ok(Tensor::stack(&per_view, 1)?)
+        }
+    }
+
+    /// The latent state x_t, [B, latent_dim].
+    pub fn forward(&self, input: &EncoderInput) -> Result<Tensor> {
+        let view_tokens = self.view_tokens(&input.images)?;
+        let b = view_tokens.dim(0)?;
         let tokens = match (&self.tactile, &input.tactile) {
             (Some(encoder), Some(tactile)) => {
                 let expected = [b, self.config.fingers, self.config.taxels];
