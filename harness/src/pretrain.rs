@@ -66,6 +66,10 @@ pub struct PretrainArgs {
     /// JIF only: frames F between o_t and the predicted o_{t+F}.
     #[arg(long)]
     frame_offset: Option<usize>,
+    /// Learned query tokens of the encoder's transformer decoder, which fuse the view (and
+    /// tactile) tokens into the latent; the preset's when left out.
+    #[arg(long)]
+    queries: Option<usize>,
     /// Output folder; a run found there with the same config is resumed.
     #[arg(long)]
     out: PathBuf,
@@ -127,6 +131,8 @@ pub struct PretrainPlan {
     pub lambda: Option<f64>,
     pub latent_action_dim: Option<usize>,
     pub frame_offset: Option<usize>,
+    /// The encoder's query tokens; the model preset's when None.
+    pub queries: Option<usize>,
     pub out: PathBuf,
 }
 
@@ -156,6 +162,7 @@ impl PretrainArgs {
             lambda: self.lambda,
             latent_action_dim: self.latent_action_dim,
             frame_offset: self.frame_offset,
+            queries: self.queries,
             out: self.out.clone(),
         }
     }
@@ -168,11 +175,13 @@ impl PretrainPlan {
             bail!("--lr {} must be in (0, 1)", self.lr);
         }
         let spec = dataset.spec();
+        let preset = self.model.encoder();
         let encoder = EncoderConfig {
             views: spec.cameras.len(),
             taxels: spec.tactile_rows * spec.tactile_cols,
             tactile: self.tactile,
-            ..self.model.encoder()
+            queries: self.queries.unwrap_or(preset.queries),
+            ..preset
         };
         let mut config = PretrainConfig::new(self.method, encoder);
         config.schedule.steps = self.steps;

@@ -42,7 +42,7 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
             out_arg,
         ];
         if method == "jif" {
-            args.extend(["--latent-action-dim", "2", "--frame-offset", "3"]);
+            args.extend(["--latent-action-dim", "2", "--frame-offset", "3", "--queries", "3"]);
         }
         run(&args).expect("pretrain");
         if method == "jif" {
@@ -50,8 +50,8 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
                 serde_json::from_slice(&std::fs::read(out.join("config.json")).expect("config.json")).expect("json");
             let jif = &config["jif"];
             assert_eq!(
-                (jif["latent_action_dim"].as_u64(), jif["frame_offset"].as_u64()),
-                (Some(2), Some(3)),
+                (jif["latent_action_dim"].as_u64(), jif["frame_offset"].as_u64(), jif["encoder"]["queries"].as_u64()),
+                (Some(2), Some(3), Some(3)),
                 "{config}"
             );
         }
@@ -119,6 +119,7 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
     assert!(
         bounds("--latent-action-dim", "0").contains("latent_action_dim, hidden_dim and frame_offset must be positive")
     );
+    assert!(bounds("--queries", "0").contains("views, queries, layers and latent_dim must be positive"));
     let err = bounds("--frame-offset", "100000");
     assert!(err.contains("--frame-offset 100000 needs an episode longer than that; the longest in"), "{err}");
     assert!(!unused.join("losses.csv").exists(), "nothing trained");

@@ -118,6 +118,7 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 latent_action_dim: None,
                 frame_offset: None,
                 lambda: None,
+                queries: None,
                 out: dir,
             })
         }
