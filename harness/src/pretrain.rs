@@ -70,6 +70,9 @@ pub struct PretrainArgs {
     /// tactile) tokens into the latent; the preset's when left out.
     #[arg(long)]
     queries: Option<usize>,
+    /// Add a linear path from the view tokens to the latent, beside the decoder's queries.
+    #[arg(long)]
+    token_skip: bool,
     /// Output folder; a run found there with the same config is resumed.
     #[arg(long)]
     out: PathBuf,
@@ -133,6 +136,8 @@ pub struct PretrainPlan {
     pub frame_offset: Option<usize>,
     /// The encoder's query tokens; the model preset's when None.
     pub queries: Option<usize>,
+    /// A linear path from the view tokens to the latent (the presets have none).
+    pub token_skip: bool,
     pub out: PathBuf,
 }
 
@@ -163,6 +168,7 @@ impl PretrainArgs {
             latent_action_dim: self.latent_action_dim,
             frame_offset: self.frame_offset,
             queries: self.queries,
+            token_skip: self.token_skip,
             out: self.out.clone(),
         }
     }
@@ -181,6 +187,7 @@ impl PretrainPlan {
             taxels: spec.tactile_rows * spec.tactile_cols,
             tactile: self.tactile,
             queries: self.queries.unwrap_or(preset.queries),
+            token_skip: self.token_skip || preset.token_skip,
             ..preset
         };
         let mut config = PretrainConfig::new(self.method, encoder);

@@ -25,6 +25,7 @@ pub fn tiny_encoder(shared_cnn: bool, tactile: bool) -> EncoderConfig {
         layers: 1,
         queries: 2,
         latent_dim: 8,
+        token_skip: false,
     }
 }
 

@@ -43,6 +43,8 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
         ];
         if method == "jif" {
             args.extend(["--latent-action-dim", "2", "--frame-offset", "3", "--queries", "3"]);
+        } else {
+            args.push("--token-skip");
         }
         run(&args).expect("pretrain");
         if method == "jif" {
@@ -55,6 +57,9 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
                 "{config}"
             );
         }
+        let config: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("config.json")).expect("config.json")).expect("json");
+        assert_eq!(config["jif"]["encoder"]["token_skip"].as_bool(), Some(method == "tcl"), "{config}");
         let log = std::fs::read_to_string(out.join("losses.csv")).expect("losses.csv");
         assert_eq!(log.lines().count(), 4, "{method}: header and three steps");
         let (config, _, params) =

@@ -119,6 +119,7 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 frame_offset: None,
                 lambda: None,
                 queries: None,
+                token_skip: false,
                 out: dir,
             })
         }

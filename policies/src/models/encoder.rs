@@ -166,6 +166,11 @@ pub struct EncoderConfig {
     pub queries: usize,
     /// Dimension d of the latent state x_t.
     pub latent_dim: usize,
+    /// A linear map of the view tokens added to the latent beside the decoder's queries, so the
+    /// latent can keep linearly what the CNNs see; off in both presets (configs saved before it
+    /// existed read as off).
+    #[serde(default)]
+    pub token_skip: bool,
 }
 
 impl Default for EncoderConfig {
@@ -189,6 +194,7 @@ impl EncoderConfig {
             layers: 2,
             queries: 2,
             latent_dim: 64,
+            token_skip: false,
         }
     }
 
@@ -268,6 +274,8 @@ pub struct ViTacT {
     layers: Vec<DecoderLayer>,
     norm: LayerNorm,
     out: Linear,
+    /// The view tokens' linear path into the latent, when `token_skip` is on.
+    token_skip: Option<Linear>,
 }
 
 impl ViTacT {
@@ -288,6 +296,10 @@ impl ViTacT {
                 .collect::<candle_core::Result<_>>()?,
             norm: LayerNorm::new(config.token_dim, vb.pp("norm"))?,
             out: linear(config.queries * config.token_dim, config.latent_dim, vb.pp("out"))?,
+            token_skip: config
+                .token_skip
+                .then(|| linear(config.views * config.token_dim, config.latent_dim, vb.pp("token_skip")))
+                .transpose()?,
             config: config.clone(),
             cnns,
             tactile,
@@ -341,7 +353,7 @@ impl ViTacT {
                         expected: format!("{expected:?}"),
                     });
                 }
-                Tensor::cat(&[view_tokens, encoder.forward(tactile)?], 1)?
+                Tensor::cat(&[&view_tokens, &encoder.forward(tactile)?], 1)?
             }
             (Some(_), None) => {
                 return Err(PolicyError::Shape {
@@ -350,7 +362,7 @@ impl ViTacT {
                     expected: "a tactile tensor (tactile is on)".into(),
                 });
             }
-            (None, _) => view_tokens,
+            (None, _) => view_tokens.clone(),
         };
         // Every sample's tokens plus the source embeddings, and every sample's copy of the
         // queries, as biases over the batch: their gradients sum over it row by row (candle's
@@ -362,7 +374,11 @@ impl ViTacT {
             queries = layer.forward(&queries, &context)?;
         }
         let queries = self.norm.forward(&queries)?.reshape((b, ()))?;
-        Ok(self.out.forward(&queries)?)
+        let latent = self.out.forward(&queries)?;
+        match &self.token_skip {
+            Some(skip) => Ok((latent + skip.forward(&view_tokens.flatten_from(1)?)?)?),
+            None => Ok(latent),
+        }
     }
 }
 
