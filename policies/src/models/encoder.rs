@@ -409,6 +409,23 @@ mod tests {
     }
 
     #[test]
+    fn a_token_skip_adds_its_own_weights_and_configs_saved_without_it_read_as_off() {
+        let params = |token_skip: bool| {
+            let params = crate::params::Params::new(0, &Device::Cpu);
+            ViTacT::new(&EncoderConfig { token_skip, ..EncoderConfig::small() }, params.var_builder())
+                .expect("encoder");
+            params.count().expect("count")
+        };
+        let small = EncoderConfig::small();
+        // One 192 x 64 map and its bias: the three 64-wide view tokens into the 64-wide latent.
+        assert_eq!(params(true) - params(false), 3 * 64 * 64 + 64);
+        let mut saved = serde_json::to_value(&small).expect("json");
+        saved.as_object_mut().expect("object").remove("token_skip");
+        let read: EncoderConfig = serde_json::from_value(saved).expect("read");
+        assert_eq!(read, small);
+    }
+
+    #[test]
     fn cnn_configs_with_mismatched_strides_or_no_keypoints_are_refused() {
         let mut config = CnnConfig::small();
         config.stage_strides.pop();
