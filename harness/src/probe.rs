@@ -240,13 +240,13 @@ fn features_of(source: &FeatureSource, frames: &Frames, train_rows: &[usize]) ->
             let encoder = ViTacT::new(config, params.var_builder())?;
             encode_all(frames, |input| Ok(encoder.forward(input)?))
         }
-        FeatureSource::Encoder { path, .. } => {
+        FeatureSource::Encoder { path, .. } | FeatureSource::ViewTokens { path, .. } => {
             let (_, encoder, _params) = load_encoder(&encoder_file(path), &Device::Cpu)?;
-            encode_all(frames, |input| Ok(encoder.forward(input)?))
-        }
-        FeatureSource::ViewTokens { path, .. } => {
-            let (_, encoder, _params) = load_encoder(&encoder_file(path), &Device::Cpu)?;
-            encode_all(frames, |input| Ok(encoder.view_tokens(&input.images)?.flatten_from(1)?))
+            if matches!(source, FeatureSource::ViewTokens { .. }) {
+                encode_all(frames, |input| Ok(encoder.view_tokens(&input.images)?.flatten_from(1)?))
+            } else {
+                encode_all(frames, |input| Ok(encoder.forward(input)?))
+            }
         }
         FeatureSource::Policy { path, .. } => {
             let file = crate::eval::policy_file(path);

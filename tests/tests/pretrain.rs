@@ -47,9 +47,9 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
             args.push("--token-skip");
         }
         run(&args).expect("pretrain");
+        let config: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("config.json")).expect("config.json")).expect("json");
         if method == "jif" {
-            let config: serde_json::Value =
-                serde_json::from_slice(&std::fs::read(out.join("config.json")).expect("config.json")).expect("json");
             let jif = &config["jif"];
             assert_eq!(
                 (jif["latent_action_dim"].as_u64(), jif["frame_offset"].as_u64(), jif["encoder"]["queries"].as_u64()),
@@ -57,8 +57,6 @@ fn pretraining_on_demos_writes_a_loadable_encoder_for_both_methods_and_probes_th
                 "{config}"
             );
         }
-        let config: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(out.join("config.json")).expect("config.json")).expect("json");
         assert_eq!(config["jif"]["encoder"]["token_skip"].as_bool(), Some(method == "tcl"), "{config}");
         let log = std::fs::read_to_string(out.join("losses.csv")).expect("losses.csv");
         assert_eq!(log.lines().count(), 4, "{method}: header and three steps");
