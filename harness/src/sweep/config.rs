@@ -120,6 +120,9 @@ pub struct SweepConfig {
     /// The reading of JIF's loss: `anti_collapse` (the default) or `literal` (the paper's
     /// equation as written, which collapses; see docs/representations.md).
     pub jif_objective: JifObjective,
+    /// Give JIF's and TCL's encoders a linear path from the view tokens to the latent, beside the
+    /// decoder's queries (`harness pretrain --token-skip`); off by default.
+    pub encoder_token_skip: bool,
     /// Share of demonstrations (human and teleop) whose first grasp misses and is retried.
     pub retry_share: f64,
     /// Teleop demos held out for validation (the robot datasets' last episodes), never trained on.

@@ -70,6 +70,10 @@ pub struct EncoderKey {
     pub model: ModelSize,
     /// JIF's loss (TCL ignores it).
     pub objective: JifObjective,
+    /// A linear path from the view tokens to the latent; left out of the key when off, so that
+    /// the keys of sweeps from before it stay.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub token_skip: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -286,6 +290,7 @@ impl Plan {
                 } else {
                     JifObjective::AntiCollapse
                 },
+                token_skip: config.encoder_token_skip,
             }))
         };
         let mut encoders = BTreeMap::new();
@@ -486,6 +491,26 @@ mod tests {
         }
         for method in [Method::Dp, Method::DpState] {
             assert_eq!(key_of(&gentle, method), key_of(&tuned, method));
+        }
+        // The token path reaches both pre-trained encoders, and so their policies; off, it stays
+        // out of the encoder's key.
+        let skip = Plan::new(&SweepConfig { encoder_token_skip: true, ..config.clone() });
+        for method in [Method::DpJif, Method::DpTcl] {
+            let encoder_of = |plan: &Plan| match key_of(plan, method).encoder {
+                EncoderChoice::Pretrained(id) => match plan.artifact(&id) {
+                    Ok(Artifact::Encoder(key)) => key.clone(),
+                    other => panic!("{method}'s encoder is not an encoder: {other:?}"),
+                },
+                other => panic!("{method} has no pre-trained encoder: {other:?}"),
+            };
+            let (with, without) = (encoder_of(&skip), encoder_of(&plan));
+            assert!(with.token_skip && !without.token_skip);
+            assert_eq!(EncoderKey { token_skip: false, ..with }, without, "only the path differs");
+            assert!(!serde_json::to_string(&without).expect("json").contains("token_skip"));
+            assert_ne!(key_of(&skip, method).encoder, key_of(&plan, method).encoder, "another encoder");
+        }
+        for method in [Method::Dp, Method::DpState] {
+            assert_eq!(key_of(&skip, method), key_of(&plan, method));
         }
         let cell = plan.cells.iter().find(|c| c.method == Method::DpJif).expect("a DP + JIF cell");
         let lineage = plan.lineage(&plan.policy_of(cell)).expect("lineage");

@@ -119,7 +119,7 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 frame_offset: None,
                 lambda: None,
                 queries: None,
-                token_skip: false,
+                token_skip: e.token_skip,
                 out: dir,
             })
         }
