@@ -48,7 +48,8 @@ enum Command {
     Sweep(sweep::SweepArgs),
     /// Merge the result folders of sharded sweeps into one report.
     Aggregate(sweep::AggregateArgs),
-    /// Compare two sweeps cell by cell; fails when a success rate drops significantly.
+    /// Compare two sweeps cell by cell; fails when a success rate drops significantly (or, with
+    /// `--paired`, pair their trials state by state).
     Compare(compare::CompareArgs),
 }
 

@@ -73,6 +73,12 @@ pub struct CellTrial {
 }
 
 impl CellTrial {
+    /// The trial's cell, keyed as [`SummaryRow::key`] keys it.
+    pub fn key(&self) -> String {
+        let Self { method, task, object, demos, training_seed, .. } = self;
+        format!("{method},{},{task},{object},{demos},{training_seed}", u8::from(self.tactile))
+    }
+
     fn new(cell: &Cell, t: &Trial) -> Self {
         let Cell { method, tactile, task, object, demos, training_seed } = *cell;
         Self {
