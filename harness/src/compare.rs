@@ -238,7 +238,8 @@ mod tests {
     fn paired_trials_count_the_states_where_the_sweeps_differ() {
         let (jif, jif_seed1, tcl) =
             ("dp_jif,0,grasp,eggplant,10,0", "dp_jif,0,grasp,eggplant,10,1", "dp_tcl,0,grasp,eggplant,10,0");
-        // Base: seed 0 succeeds at states 1 and 2; new: at 2 and 3 (state 4 only the base ran).
+        // Seed 0: the base succeeds at states 1, 2 and 4, the new sweep at 2 and 3; only the base
+        // ran state 4.
         let (_b, base) = trials(&[
             (jif, 1, true),
             (jif, 2, true),
