@@ -1,11 +1,13 @@
 //! `harness compare BASE NEW`: a cell-by-cell regression check of two sweeps' summaries, or with
 //! `--paired`, their trials paired state by state.
 
-use crate::sweep::report::{CellTrial, SummaryRow};
+use crate::sweep::claims::{Comparison, Outcomes};
+use crate::sweep::grid::Cell;
+use crate::sweep::report::{CellTrial, SummaryRow, cell_key, seedless_key};
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use reports::{Discordant, Tally, drop_p_value};
-use std::collections::BTreeMap;
+use reports::{Tally, drop_p_value};
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, Args)]
@@ -52,17 +54,20 @@ fn read_summary(path: &Path) -> Result<BTreeMap<String, Tally>> {
     Ok(cells)
 }
 
-/// Each cell's outcomes by the trial's starting seed, from a sweep's trials.csv.
-fn read_trials(path: &Path) -> Result<BTreeMap<String, BTreeMap<u64, bool>>> {
+/// Each cell's outcomes over its training seeds (under its seed-0 key), from a sweep's trials.csv.
+fn read_trials(path: &Path) -> Result<BTreeMap<Cell, Outcomes>> {
     let file = if path.is_dir() { path.join("trials.csv") } else { path.to_owned() };
     let rows: Vec<(u64, CellTrial)> =
         scenarios::read_csv(&file).with_context(|| format!("{} is not a sweep's trials", file.display()))?;
-    let mut cells: BTreeMap<String, BTreeMap<u64, bool>> = BTreeMap::new();
+    let mut cells: BTreeMap<Cell, Outcomes> = BTreeMap::new();
+    let mut states = BTreeSet::new();
     for (line, trial) in rows {
-        let key = trial.key();
-        if cells.entry(key.clone()).or_default().insert(trial.seed, trial.success).is_some() {
-            bail!("{} line {line}: cell {key} has the state seed {} twice", file.display(), trial.seed);
+        let cell = trial.cell();
+        if !states.insert((cell.clone(), trial.seed)) {
+            bail!("{} line {line}: cell {} has the state seed {} twice", file.display(), cell_key(&cell), trial.seed);
         }
+        let outcomes = cells.entry(cell.pooled()).or_default();
+        outcomes.insert((cell.training_seed, trial.trial, trial.seed), trial.success);
     }
     if cells.is_empty() {
         bail!("{} holds no trials: nothing to pair", file.display());
@@ -70,91 +75,64 @@ fn read_trials(path: &Path) -> Result<BTreeMap<String, BTreeMap<u64, bool>>> {
     Ok(cells)
 }
 
-/// One cell of two sweeps paired state by state.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct PairedCell {
-    base: Tally,
-    new: Tally,
-    /// Over the states both evaluated.
-    discordant: Discordant,
-}
-
-impl PairedCell {
-    fn of(base: &BTreeMap<u64, bool>, new: &BTreeMap<u64, bool>) -> Self {
-        let tally = |t: &BTreeMap<u64, bool>| Tally::new(t.values().filter(|s| **s).count() as u32, t.len() as u32);
-        let pairs = base.iter().filter_map(|(seed, first)| Some((*first, *new.get(seed)?)));
-        Self { base: tally(base), new: tally(new), discordant: Discordant::count(pairs) }
-    }
-
-    /// Two cells' trials together, as one test: each policy still paired with its own peer.
-    fn pool(self, other: Self) -> Self {
-        let add = |a: Tally, b: Tally| Tally::new(a.successes + b.successes, a.trials + b.trials);
-        Self {
-            base: add(self.base, other.base),
-            new: add(self.new, other.new),
-            discordant: Discordant {
-                first_only: self.discordant.first_only + other.discordant.first_only,
-                second_only: self.discordant.second_only + other.discordant.second_only,
-            },
+/// The cells both sweeps ran, paired state by state: a row for each training seed both ran (labelled
+/// with the cell's key), then one for each cell of several such seeds, pooled over them; and the
+/// keys of the cells only one sweep ran.
+fn paired(base: &BTreeMap<Cell, Outcomes>, new: &BTreeMap<Cell, Outcomes>) -> (Vec<(String, Comparison)>, Vec<String>) {
+    let seeds_of = |o: &Outcomes| o.keys().map(|(seed, _, _)| *seed).collect::<BTreeSet<u64>>();
+    let of_seeds = |o: &Outcomes, seeds: &BTreeSet<u64>| -> Outcomes {
+        o.iter().filter(|((seed, _, _), _)| seeds.contains(seed)).map(|(k, v)| (*k, *v)).collect()
+    };
+    let (mut rows, mut pooled, mut alone) = (Vec::new(), Vec::new(), Vec::new());
+    let empty = Outcomes::new();
+    for cell in base.keys().chain(new.keys().filter(|c| !base.contains_key(*c))) {
+        let (b, n) = (base.get(cell).unwrap_or(&empty), new.get(cell).unwrap_or(&empty));
+        let (in_base, in_new) = (seeds_of(b), seeds_of(n));
+        let key = |seed: u64| cell_key(&Cell { training_seed: seed, ..cell.clone() });
+        alone.extend(in_base.symmetric_difference(&in_new).map(|&seed| key(seed)));
+        let shared: BTreeSet<u64> = in_base.intersection(&in_new).copied().collect();
+        for &seed in &shared {
+            let one = BTreeSet::from([seed]);
+            rows.push((key(seed), Comparison::of_outcomes(&of_seeds(b, &one), &of_seeds(n, &one))));
+        }
+        if shared.len() > 1 {
+            let label = format!("{}, {} seeds", seedless_key(cell), shared.len());
+            pooled.push((label, Comparison::of_outcomes(&of_seeds(b, &shared), &of_seeds(n, &shared))));
         }
     }
-
-    fn line(&self, label: &str) -> String {
-        let Self { base, new, discordant } = self;
-        format!(
-            "{label:<50} {:>9} {:>9} {:>10} {:>9}  {:.3}",
-            format!("{}/{}", base.successes, base.trials),
-            format!("{}/{}", new.successes, new.trials),
-            discordant.first_only,
-            discordant.second_only,
-            discordant.p_value()
-        )
-    }
+    rows.sort_by(|a, b| a.0.cmp(&b.0));
+    pooled.sort_by(|a, b| a.0.cmp(&b.0));
+    alone.sort();
+    rows.extend(pooled);
+    (rows, alone)
 }
 
-/// The cells both sweeps ran, by key, then each cell pooled over its training seeds where it has
-/// several (the key without its last column, the seed).
-fn paired(
-    base: &BTreeMap<String, BTreeMap<u64, bool>>,
-    new: &BTreeMap<String, BTreeMap<u64, bool>>,
-) -> (BTreeMap<String, PairedCell>, BTreeMap<String, (usize, PairedCell)>) {
-    let cells: BTreeMap<String, PairedCell> =
-        base.iter().filter_map(|(key, b)| Some((key.clone(), PairedCell::of(b, new.get(key)?)))).collect();
-    let mut pooled: BTreeMap<String, (usize, PairedCell)> = BTreeMap::new();
-    for (key, cell) in &cells {
-        let cell_key = key.rsplit_once(',').map_or(key.as_str(), |(cell_key, _seed)| cell_key);
-        match pooled.get_mut(cell_key) {
-            Some((seeds, sum)) => {
-                *seeds += 1;
-                *sum = sum.pool(*cell);
-            }
-            None => {
-                pooled.insert(cell_key.to_owned(), (1, *cell));
-            }
-        }
-    }
-    pooled.retain(|_, (seeds, _)| *seeds > 1);
-    (cells, pooled)
+fn paired_line(label: &str, c: &Comparison) -> String {
+    format!(
+        "{label:<50} {:>9} {:>9} {:>10} {:>9}  {:.3}",
+        format!("{}/{}", c.first.successes, c.first.trials),
+        format!("{}/{}", c.second.successes, c.second.trials),
+        c.paired.first_only,
+        c.paired.second_only,
+        c.paired.p_value()
+    )
 }
 
 fn run_paired(args: &CompareArgs) -> Result<()> {
     let base = read_trials(&args.base)?;
     let new = read_trials(&args.new)?;
-    let (cells, pooled) = paired(&base, &new);
-    if cells.is_empty() {
+    let (rows, alone) = paired(&base, &new);
+    if rows.is_empty() {
         bail!("{} and {} share no cell: nothing to pair", args.base.display(), args.new.display());
     }
     println!(
         "{:<50} {:>9} {:>9} {:>10} {:>9}  McNemar p",
         "cell (method,tactile,task,object,demos,seed)", "base", "new", "base only", "new only"
     );
-    for (key, cell) in &cells {
-        println!("{}", cell.line(key));
+    for (label, comparison) in &rows {
+        println!("{}", paired_line(label, comparison));
     }
-    for (key, (seeds, cell)) in &pooled {
-        println!("{}", cell.line(&format!("{key}, {seeds} seeds")));
-    }
-    for key in base.keys().filter(|k| !new.contains_key(*k)).chain(new.keys().filter(|k| !base.contains_key(*k))) {
+    for key in &alone {
         println!("{key:<50} in one sweep only");
     }
     Ok(())
@@ -207,6 +185,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use reports::Discordant;
 
     fn summary(rows: &[&str]) -> (tempfile::TempDir, PathBuf) {
         let dir = tempfile::tempdir().expect("dir");
@@ -226,9 +205,10 @@ mod tests {
         let path = dir.path().join("trials.csv");
         let header = scenarios::header::<CellTrial>().expect("a row type").join(",");
         let mut text = format!("{header}\n");
-        for (i, (cell, seed, success)) in rows.iter().enumerate() {
+        // Trial i starts from state i, as in a sweep.
+        for (cell, seed, success) in rows {
             let outcome = if *success { "1,60," } else { "0,120,timeout" };
-            text.push_str(&format!("{cell},{i},{seed},{outcome}\n"));
+            text.push_str(&format!("{cell},{seed},{seed},{outcome}\n"));
         }
         std::fs::write(&path, text).expect("write");
         (dir, path)
@@ -250,17 +230,19 @@ mod tests {
         ]);
         let (_n, new) = trials(&[(jif, 3, true), (jif, 2, true), (jif, 1, false), (jif_seed1, 1, false)]);
         let (base, new) = (read_trials(&base).expect("base"), read_trials(&new).expect("new"));
-        let (cells, pooled) = paired(&base, &new);
-        assert_eq!(cells.keys().collect::<Vec<_>>(), [jif, jif_seed1], "the TCL cell is in one sweep only");
-        let seed0 = cells[jif];
-        assert_eq!((seed0.base, seed0.new), (Tally::new(3, 4), Tally::new(2, 3)));
-        assert_eq!(seed0.discordant, Discordant { first_only: 1, second_only: 1 }, "state 4 is not paired");
-        assert_eq!(seed0.discordant.p_value(), 1.0);
-        let (seeds, both) = pooled["dp_jif,0,grasp,eggplant,10"];
-        assert_eq!(seeds, 2);
-        assert_eq!((both.base, both.new), (Tally::new(4, 5), Tally::new(2, 4)));
-        assert_eq!(both.discordant, Discordant { first_only: 2, second_only: 1 });
-        assert!(both.line("x").ends_with("2         1  1.000"), "{}", both.line("x"));
+        let (rows, alone) = paired(&base, &new);
+        let labels: Vec<&str> = rows.iter().map(|(label, _)| label.as_str()).collect();
+        assert_eq!(labels, [jif, jif_seed1, "dp_jif,0,grasp,eggplant,10, 2 seeds"]);
+        assert_eq!(alone, [tcl], "the TCL cell is in one sweep only");
+        let seed0 = rows[0].1;
+        assert_eq!((seed0.first, seed0.second), (Tally::new(3, 4), Tally::new(2, 3)));
+        assert_eq!(seed0.paired, Discordant { first_only: 1, second_only: 1 }, "state 4 is not paired");
+        assert_eq!(seed0.paired.p_value(), 1.0);
+        let both = rows[2].1;
+        assert_eq!((both.first, both.second), (Tally::new(4, 5), Tally::new(2, 4)));
+        assert_eq!(both.paired, Discordant { first_only: 2, second_only: 1 });
+        let line = paired_line("x", &both);
+        assert!(line.ends_with("2         1  1.000"), "{line}");
         // A state twice in one cell, or a file of something else, is refused by name.
         let (_d, twice) = trials(&[(jif, 1, true), (jif, 1, false)]);
         let err = read_trials(&twice).expect_err("refused").to_string();

@@ -46,7 +46,7 @@ pub struct Claim {
 
 /// A cell's outcomes over its training seeds, keyed by training seed, trial and episode seed: two
 /// cells' trials pair where their keys match, the same starting state under the same seed.
-type Outcomes = BTreeMap<(u64, u64, u64), bool>;
+pub(crate) type Outcomes = BTreeMap<(u64, u64, u64), bool>;
 
 /// The outcomes of `cell` (a pooled cell, seed 0's key) over every training seed; None when no
 /// seed of it has run.
@@ -70,24 +70,24 @@ fn pooled(cells: &BTreeMap<Cell, CellResult>, cell: &Cell) -> Option<Tally> {
 
 /// Two cells side by side: each pooled over its seeds, and their trials at shared states paired.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Comparison {
-    first: Tally,
-    second: Tally,
+pub(crate) struct Comparison {
+    pub first: Tally,
+    pub second: Tally,
     /// Trials the two ran from the same starting state under the same training seed.
-    shared: u32,
-    paired: Discordant,
+    pub shared: u32,
+    pub paired: Discordant,
 }
 
 impl Comparison {
     fn of(cells: &BTreeMap<Cell, CellResult>, first: &Cell, second: &Cell) -> Option<Self> {
-        let (a, b) = (outcomes(cells, first)?, outcomes(cells, second)?);
+        Some(Self::of_outcomes(&outcomes(cells, first)?, &outcomes(cells, second)?))
+    }
+
+    /// Two sets of outcomes, each tallied whole and paired where their keys match: two cells of
+    /// one sweep, or one cell of two sweeps.
+    pub(crate) fn of_outcomes(a: &Outcomes, b: &Outcomes) -> Self {
         let shared: Vec<(bool, bool)> = a.iter().filter_map(|(key, &x)| Some((x, *b.get(key)?))).collect();
-        Some(Self {
-            first: tally_of(&a),
-            second: tally_of(&b),
-            shared: shared.len() as u32,
-            paired: Discordant::count(shared),
-        })
+        Self { first: tally_of(a), second: tally_of(b), shared: shared.len() as u32, paired: Discordant::count(shared) }
     }
 
     /// "at the same N states A against B, p = P", or that no trials share a state.

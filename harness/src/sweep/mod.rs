@@ -3,9 +3,9 @@
 //! atomically, so a killed sweep started again redoes no finished cell. `--shard I/N` runs a
 //! deterministic slice of the cells; `harness aggregate` merges the slices.
 
-mod claims;
+pub(crate) mod claims;
 pub mod config;
-mod grid;
+pub(crate) mod grid;
 pub(crate) mod latents;
 pub(crate) mod plots;
 pub mod report;

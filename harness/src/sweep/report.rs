@@ -53,6 +53,19 @@ fn code_of(dirs: &[PathBuf]) -> Result<Option<String>> {
     Ok(found.map(|(code, _)| code.trim().to_owned()))
 }
 
+/// A cell's key columns but its training seed, as summary.csv and trials.csv write them: method,
+/// tactile, task, object, demos.
+pub fn seedless_key(cell: &Cell) -> String {
+    let Cell { method, task, object, demos, .. } = cell;
+    format!("{method},{},{task},{object},{demos}", u8::from(cell.tactile))
+}
+
+/// A cell's key columns as summary.csv and trials.csv write them: [`seedless_key`], then the
+/// training seed.
+pub fn cell_key(cell: &Cell) -> String {
+    format!("{},{}", seedless_key(cell), cell.training_seed)
+}
+
 /// A row of the sweep's `trials.csv`: the cell's columns, then the trial's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CellTrial {
@@ -73,10 +86,10 @@ pub struct CellTrial {
 }
 
 impl CellTrial {
-    /// The trial's cell, keyed as [`SummaryRow::key`] keys it.
-    pub fn key(&self) -> String {
-        let Self { method, task, object, demos, training_seed, .. } = self;
-        format!("{method},{},{task},{object},{demos},{training_seed}", u8::from(self.tactile))
+    /// The cell that ran the trial.
+    pub fn cell(&self) -> Cell {
+        let Self { method, tactile, task, object, demos, training_seed, .. } = *self;
+        Cell { method, tactile, task, object, demos, training_seed }
     }
 
     fn new(cell: &Cell, t: &Trial) -> Self {
@@ -141,8 +154,8 @@ impl SummaryRow {
     /// The cell's key columns as they are written: method, tactile, task, object, demos, training
     /// seed.
     pub fn key(&self) -> String {
-        let Self { method, task, object, demos, training_seed, .. } = self;
-        format!("{method},{},{task},{object},{demos},{training_seed}", u8::from(self.tactile))
+        let Self { method, tactile, task, object, demos, training_seed, .. } = *self;
+        cell_key(&Cell { method, tactile, task, object, demos, training_seed })
     }
 
     pub fn tally(&self) -> Tally {
