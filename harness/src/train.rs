@@ -35,6 +35,11 @@ pub struct TrainArgs {
     /// below 1 the pre-trained weights move less than the head on them.
     #[arg(long, default_value_t = 1.0, value_name = "SHARE")]
     encoder_lr_scale: f64,
+    /// Shift each training image by up to this many pixels, at random, padding with its edge
+    /// pixels (DrQ's random shift); 0 trains on the images as they are. For the DP baseline and
+    /// --fine-tune, whose encoders see the images while the policy trains.
+    #[arg(long, default_value_t = 0, value_name = "PIXELS")]
+    random_shift: usize,
     /// With `--encoder none`: initial weights for each view's CNN (safetensors, names as the CNN's
     /// own: `stem.weight`, `stage0.block0.conv1.weight`, ...). Weights left out keep their
     /// random initialisation.
@@ -182,6 +187,8 @@ pub struct TrainPlan {
     pub fine_tune: bool,
     /// A fine-tuned encoder's learning rate as a share of the policy's.
     pub encoder_lr_scale: f64,
+    /// Pixels of random shift of the training images; 0 for none.
+    pub random_shift: usize,
     pub init_weights: Option<PathBuf>,
     pub model: ModelSize,
     pub tactile: bool,
@@ -271,6 +278,17 @@ impl TrainPlan {
             bail!(
                 "--encoder-lr-scale {} needs --fine-tune: only a fine-tuned encoder has a rate of its own",
                 self.encoder_lr_scale
+            );
+        }
+        let sees_images = match self.encoder {
+            EncoderChoice::None => true,
+            EncoderChoice::State => false,
+            EncoderChoice::Pretrained(_) => self.fine_tune,
+        };
+        if self.random_shift > 0 && !sees_images {
+            bail!(
+                "--random-shift {} needs the DP baseline (--encoder none) or --fine-tune: a frozen encoder's latents are cached and the oracle sees no images",
+                self.random_shift
             );
         }
         Ok(())
@@ -378,6 +396,7 @@ fn train(plan: &TrainPlan, dataset: &Dataset, label: &str) -> Result<TrainSummar
         validation: ValidationConfig { patience: plan.patience, ..ValidationConfig::default() },
         skip_failed_grasps: plan.skip_failed_grasps,
         encoder_lr_scale: plan.encoder_lr_scale,
+        random_shift: plan.random_shift,
     };
     config.validate()?;
     let bar = crate::progress::bar(config.schedule.steps, label, "per_sec");
@@ -440,6 +459,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         encoder: args.encoder,
         fine_tune: args.fine_tune,
         encoder_lr_scale: args.encoder_lr_scale,
+        random_shift: args.random_shift,
         init_weights: args.init_weights,
         model: args.preset,
         tactile: !args.no_tactile,
@@ -499,13 +519,14 @@ mod tests {
     }
 
     #[test]
-    fn an_encoder_rate_needs_a_fine_tuned_encoder_and_a_share_of_the_policys() {
+    fn an_encoder_rate_and_a_random_shift_need_an_encoder_that_learns() {
         let plan = TrainPlan {
             data: PathBuf::from("data"),
             demos: 10,
             encoder: EncoderChoice::Pretrained(PathBuf::from("encoder")),
             fine_tune: true,
             encoder_lr_scale: 0.1,
+            random_shift: 0,
             init_weights: None,
             model: ModelSize::Small,
             tactile: false,
@@ -526,6 +547,16 @@ mod tests {
         for bad in [0.0, 1.5, f64::NAN] {
             let message = err(TrainPlan { encoder_lr_scale: bad, ..plan.clone() });
             assert!(message.contains("--encoder-lr-scale") && message.contains("(0, 1]"), "{message}");
+        }
+        // A random shift needs an encoder that sees the images while the policy trains.
+        let shifted = TrainPlan { random_shift: 2, encoder_lr_scale: 1.0, ..plan.clone() };
+        shifted.validate().expect("fine-tuned");
+        TrainPlan { encoder: EncoderChoice::None, fine_tune: false, ..shifted.clone() }
+            .validate()
+            .expect("the baseline");
+        for (encoder, fine_tune) in [(EncoderChoice::State, false), (plan.encoder.clone(), false)] {
+            let message = err(TrainPlan { encoder, fine_tune, ..shifted.clone() });
+            assert!(message.contains("--random-shift 2 needs the DP baseline"), "{message}");
         }
     }
 

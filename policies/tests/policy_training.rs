@@ -90,6 +90,7 @@ fn config(encoder: EncoderSetup, frames: &dyn FrameSource) -> TrainConfig {
         validation: ValidationConfig { every: 2, windows: 8, ..ValidationConfig::default() },
         skip_failed_grasps: true,
         encoder_lr_scale: 1.0,
+        random_shift: 0,
     }
 }
 
@@ -222,6 +223,39 @@ fn baseline_training_resumes_bit_for_bit_and_the_policy_acts() {
     assert_eq!(runner.chunks_sampled(), 3);
     assert!(runner.act(Some(&input), &[f32::NAN; 5]).is_err());
     assert!(runner.reset(2, 0).is_err(), "only two task labels");
+}
+
+#[test]
+fn a_random_shift_resumes_bit_for_bit_and_is_refused_where_no_encoder_sees_the_images() {
+    let tmp = tempfile::tempdir().expect("dir");
+    let frames = Grey::new();
+    let plain = config(baseline(), &frames);
+    let shifted = TrainConfig { random_shift: 2, ..plain.clone() };
+    let (whole, unshifted) = (tmp.path().join("whole"), tmp.path().join("unshifted"));
+    train_policy(&shifted, &demos(&frames), None, &whole, |_| {}).expect("train");
+    train_policy(&plain, &demos(&frames), None, &unshifted, |_| {}).expect("train");
+    assert_ne!(weights(&whole.join("policy.safetensors")), weights(&unshifted.join("policy.safetensors")));
+    let saved = |dir: &Path| std::fs::read_to_string(dir.join("config.json")).expect("config");
+    assert!(saved(&whole).contains("\"random_shift\": 2"), "{}", saved(&whole));
+    assert!(!saved(&unshifted).contains("random_shift"), "unshifted configs stay as before the field");
+
+    // The offsets come from the checkpointed stream: a run cut off and resumed draws the same.
+    let crashed = tmp.path().join("crashed");
+    let failing = Grey { calls: AtomicUsize::new(0), fail_at: Some(4) };
+    train_policy(&shifted, &demos(&failing), None, &crashed, |_| {}).expect_err("crash");
+    train_policy(&shifted, &demos(&frames), None, &crashed, |_| {}).expect("resume");
+    assert_eq!(weights(&whole.join("policy.safetensors")), weights(&crashed.join("policy.safetensors")));
+
+    let (encoder_config, encoder_weights) = pretrained_encoder();
+    for setup in [EncoderSetup::Frozen(encoder_config), EncoderSetup::StateOnly] {
+        let cfg = TrainConfig { random_shift: 2, ..config(setup, &frames) };
+        let err = train_policy(&cfg, &demos(&frames), Some(&encoder_weights), &tmp.path().join("bad"), |_| {})
+            .expect_err("no encoder trains on the images");
+        assert!(err.to_string().contains("needs an encoder that trains on the images"), "{err}");
+    }
+    let wide = TrainConfig { random_shift: 5, ..plain };
+    let err = train_policy(&wide, &demos(&frames), None, &tmp.path().join("wide"), |_| {}).expect_err("too wide");
+    assert!(err.to_string().contains("more than a quarter of the 16-pixel images"), "{err}");
 }
 
 /// A tiny ViTacT and its initial weights, standing in for a pre-trained encoder.

@@ -136,6 +136,9 @@ pub struct SweepConfig {
     /// With `fine_tuned`: the encoders' learning rate as a share of their policies' (`train_lr`),
     /// in (0, 1]; the DP baseline's CNNs, trained from scratch, always learn at the full rate.
     pub encoder_lr_scale: f64,
+    /// Pixels of random shift of the training images of every policy whose encoder learns from
+    /// them (the DP baseline's CNNs, fine-tuned encoders); 0 trains on the images as they are.
+    pub random_shift: usize,
     /// What the policies predict: `absolute` end-effector targets or the recorded `delta`s.
     pub action_targets: ActionTargets,
     /// Passes over the training frames of a policy on cached latents or state.
@@ -243,6 +246,19 @@ impl SweepConfig {
             bail!(
                 "config `encoder_lr_scale` {} needs `encoder_training = \"fine_tuned\"`: a frozen encoder does not learn",
                 self.encoder_lr_scale
+            );
+        }
+        if 4 * self.random_shift > self.image_size {
+            bail!(
+                "config `random_shift` {} must be at most a quarter of `image_size` {}",
+                self.random_shift,
+                self.image_size
+            );
+        }
+        if self.random_shift > 0 && self.encoder_training == EncoderTraining::Frozen {
+            bail!(
+                "config `random_shift` {} needs `encoder_training = \"fine_tuned\"`: frozen encoders' policies train on cached latents, so only DP would see shifted images",
+                self.random_shift
             );
         }
         if !(0.0..=1.0).contains(&self.retry_share) {
@@ -431,5 +447,9 @@ mod tests {
         assert!(err("encoder_lr_scale = 2.0").contains("`encoder_lr_scale` 2 must be in (0, 1]"));
         let frozen = err("encoder_training = \"frozen\"\nencoder_lr_scale = 0.1");
         assert!(frozen.contains("needs `encoder_training = \"fine_tuned\"`"), "{frozen}");
+        let wide = err("image_size = 32\nrandom_shift = 9");
+        assert!(wide.contains("`random_shift` 9 must be at most a quarter of `image_size` 32"), "{wide}");
+        let frozen = err("encoder_training = \"frozen\"\nrandom_shift = 2");
+        assert!(frozen.contains("`random_shift` 2 needs `encoder_training = \"fine_tuned\"`"), "{frozen}");
     }
 }

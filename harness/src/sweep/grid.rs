@@ -92,6 +92,10 @@ pub struct PolicyKey {
         skip_serializing_if = "policies::training::policy::is_full_rate"
     )]
     pub encoder_lr_scale: f64,
+    /// Pixels of random shift of the training images; left out of the key at 0, as before it
+    /// existed.
+    #[serde(default, skip_serializing_if = "policies::training::policy::is_unshifted")]
+    pub random_shift: usize,
     pub data: String,
     pub demos: usize,
     pub tactile: bool,
@@ -316,6 +320,7 @@ impl Plan {
             let data = if cell.task == Task::Peg { &robot_peg } else { &robot_grasp };
             let fine_tune =
                 encoders[cell].pretrained().is_some() && config.encoder_training == EncoderTraining::FineTuned;
+            let sees_images = fine_tune || encoders[cell] == EncoderChoice::None;
             let touch = if cell.tactile { " + touch" } else { "" };
             let seed = if cell.training_seed == 0 { String::new() } else { format!(" seed {}", cell.training_seed) };
             let key = PolicyKey {
@@ -323,6 +328,7 @@ impl Plan {
                 encoder: encoders[cell].clone(),
                 fine_tune,
                 encoder_lr_scale: if fine_tune { config.encoder_lr_scale } else { 1.0 },
+                random_shift: if sees_images { config.random_shift } else { 0 },
                 data: data.clone(),
                 demos: cell.demos,
                 tactile: cell.tactile,
@@ -492,6 +498,17 @@ mod tests {
         for method in [Method::Dp, Method::DpState] {
             assert_eq!(key_of(&gentle, method), key_of(&tuned, method));
         }
+        // A random shift reaches every policy whose encoder learns from the images (DP's, the
+        // fine-tuned encoders'), not the oracle's; at 0 it stays out of the key.
+        let shifted =
+            Plan::new(&SweepConfig { encoder_training: EncoderTraining::FineTuned, random_shift: 2, ..config.clone() });
+        for method in [Method::Dp, Method::DpJif, Method::DpTcl] {
+            let (with, without) = (key_of(&shifted, method), key_of(&tuned, method));
+            assert_eq!(with.random_shift, 2);
+            assert_eq!(PolicyKey { random_shift: 0, ..with }, without, "only the shift differs");
+            assert!(!serde_json::to_string(&without).expect("json").contains("random_shift"));
+        }
+        assert_eq!(key_of(&shifted, Method::DpState), key_of(&tuned, Method::DpState));
         // The token path reaches both pre-trained encoders, and so their policies; off, it stays
         // out of the encoder's key.
         let skip = Plan::new(&SweepConfig { encoder_token_skip: true, ..config.clone() });

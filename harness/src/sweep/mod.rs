@@ -135,6 +135,7 @@ fn make(artifact: &Artifact, config: &SweepConfig, cache: &Path, plan: &Plan) ->
                 encoder,
                 fine_tune: p.fine_tune,
                 encoder_lr_scale: p.encoder_lr_scale,
+                random_shift: p.random_shift,
                 init_weights: None,
                 model: p.model,
                 tactile: p.tactile,

@@ -1,6 +1,7 @@
 //! Diffusion-policy training on robot demonstrations: the config, the demonstrations' windows, the
 //! loop with its validation, and `losses.csv`'s rows.
 
+use crate::models::augment::{self, Offset};
 use crate::models::encoder::{EncoderInput, ViTacT};
 use crate::models::observation::{EncoderSetup, LatentStandardiser, ObsEncoder, PolicyStats, TactileNorm};
 use crate::models::policy::{DiffusionPolicy, Normalizer, PolicyConfig};
@@ -46,11 +47,21 @@ pub struct TrainConfig {
     /// of the saved config at 1, as before it existed.
     #[serde(default = "full_rate", skip_serializing_if = "is_full_rate")]
     pub encoder_lr_scale: f64,
+    /// Pixels of random shift of each training image ([`augment`]); 0 trains on the images as
+    /// they are. Only for encoders that see the images while the policy trains (the baseline's
+    /// CNNs, a fine-tuned encoder); left out of the saved config at 0, as before it existed.
+    #[serde(default, skip_serializing_if = "is_unshifted")]
+    pub random_shift: usize,
 }
 
 /// The default encoder learning-rate share, for serde: the policy's own rate.
 pub fn full_rate() -> f64 {
     1.0
+}
+
+/// Whether images train unshifted, for serde's `skip_serializing_if`.
+pub fn is_unshifted(pixels: &usize) -> bool {
+    *pixels == 0
 }
 
 /// Whether a share is the default, for serde's `skip_serializing_if`: configs and keys written
@@ -92,6 +103,21 @@ impl TrainConfig {
                 "an encoder learning-rate scale ({}) needs a fine-tuned pre-trained encoder",
                 self.encoder_lr_scale
             )));
+        }
+        if self.random_shift > 0 {
+            if !matches!(self.encoder, EncoderSetup::FineTuned(_) | EncoderSetup::Baseline(_)) {
+                return Err(PolicyError::Config(format!(
+                    "a random shift of {} pixels needs an encoder that trains on the images (the baseline's CNNs or a fine-tuned encoder)",
+                    self.random_shift
+                )));
+            }
+            let side = self.image_size.0.min(self.image_size.1);
+            if 4 * self.random_shift > side {
+                return Err(PolicyError::Config(format!(
+                    "a random shift of {} pixels is more than a quarter of the {side}-pixel images",
+                    self.random_shift
+                )));
+            }
         }
         self.validation.validate()?;
         self.schedule.check(1, self.optimizer.lr)
@@ -371,18 +397,27 @@ impl Features<'_> {
         matches!(self, Self::Cached(_) | Self::Encoded(ObsEncoder::StateOnly))
     }
 
-    fn of(&self, demos: &Demos, frames: &[usize]) -> Result<Option<Tensor>> {
+    /// The features of `frames`, their images shifted by `shift` (pad, an offset per frame and
+    /// view) when given.
+    fn of(&self, demos: &Demos, frames: &[usize], shift: Option<(usize, &[Offset])>) -> Result<Option<Tensor>> {
         match self {
             Self::Cached(latents) => {
                 let index = Tensor::from_vec(frames.iter().map(|&i| i as u32).collect(), frames.len(), &Device::Cpu)?;
                 Ok(Some(latents.index_select(&index, 0)?))
             }
             Self::Encoded(ObsEncoder::StateOnly) => Ok(None),
-            Self::Encoded(encoder) => encoder.forward(Some(&demos.frames.inputs(frames)?)),
+            Self::Encoded(encoder) => {
+                let mut inputs = demos.frames.inputs(frames)?;
+                if let Some((pad, offsets)) = shift {
+                    inputs.images = augment::shift_images(&inputs.images, pad, offsets)?;
+                }
+                encoder.forward(Some(&inputs))
+            }
         }
     }
 
-    /// The conditioning of windows whose observation frames are `obs_frames` (H per window).
+    /// The conditioning of windows whose observation frames are `obs_frames` (H per window),
+    /// their images shifted by `shift` when given.
     fn condition(
         &self,
         policy: &DiffusionPolicy,
@@ -390,10 +425,11 @@ impl Features<'_> {
         stats: &PolicyStats,
         obs_frames: &[usize],
         tasks: &[usize],
+        shift: Option<(usize, &[Offset])>,
     ) -> Result<Tensor> {
         let h = policy.config.obs_horizon;
         let proprio = gather(&demos.proprio, obs_frames, h, &stats.proprio)?;
-        let obs = match self.of(demos, obs_frames)? {
+        let obs = match self.of(demos, obs_frames, shift)? {
             Some(features) => Tensor::cat(&[features.reshape((tasks.len(), h, ()))?, proprio], 2)?,
             None => proprio,
         };
@@ -499,7 +535,7 @@ pub fn train_policy(
             let targets = gather(&demos.actions, &set.action_frames, c.action_horizon, &config.stats.action)?;
             let cond = ema_features
                 .fixed()
-                .then(|| ema_features.condition(&policy, demos, &config.stats, &set.obs_frames, &set.tasks))
+                .then(|| ema_features.condition(&policy, demos, &config.stats, &set.obs_frames, &set.tasks, None))
                 .transpose()?;
             Some((set, cond, targets))
         }
@@ -568,15 +604,20 @@ pub fn train_policy(
         }
         let b = config.schedule.batch_size;
         let (timesteps, noise) = policy.draw_noise(&[b, k, c.action_dim], &mut rng)?;
+        // Drawn after the noise and only when shifting, so that unshifted runs keep their stream.
+        let (pad, views) = (config.random_shift, config.encoder.views());
+        let offsets = (pad > 0).then(|| augment::draw_offsets(obs_frames.len() * views, pad, &mut rng));
         // The loss and gradients of the windows in `rows`, weighted by their share of the batch.
         let part = |rows: std::ops::Range<usize>| -> Result<(f64, candle_core::backprop::GradStore)> {
             let (first, n) = (rows.start, rows.len());
+            let shift = offsets.as_ref().map(|offsets| (pad, &offsets[first * h * views..rows.end * h * views]));
             let cond = features.condition(
                 &policy,
                 demos,
                 &config.stats,
                 &obs_frames[first * h..rows.end * h],
                 &tasks[rows.clone()],
+                shift,
             )?;
             let actions = gather(&demos.actions, &action_frames[first * k..rows.end * k], k, &config.stats.action)?;
             let loss = policy.loss_at(&cond, &actions, &timesteps[rows], &noise.narrow(0, first, n)?)?;
@@ -619,7 +660,7 @@ pub fn train_policy(
         {
             let cond = match cond {
                 Some(cond) => cond.clone(),
-                None => ema_features.condition(&policy, demos, &config.stats, &set.obs_frames, &set.tasks)?,
+                None => ema_features.condition(&policy, demos, &config.stats, &set.obs_frames, &set.tasks, None)?,
             };
             let scores =
                 set.score(&policy, &validation_unet, &cond.detach(), targets, &demos.actions, &config.stats.action)?;
