@@ -63,6 +63,16 @@ impl<P> EncoderChoice<P> {
             Self::None | Self::State => None,
         }
     }
+
+    /// Whether its images reach a network that trains with the policy: the DP baseline's CNNs
+    /// always, a pre-trained encoder when fine-tuned, the oracle never.
+    pub fn trains_end_to_end(&self, fine_tune: bool) -> bool {
+        match self {
+            Self::None => true,
+            Self::State => false,
+            Self::Pretrained(_) => fine_tune,
+        }
+    }
 }
 
 impl std::str::FromStr for EncoderChoice {

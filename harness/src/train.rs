@@ -280,12 +280,7 @@ impl TrainPlan {
                 self.encoder_lr_scale
             );
         }
-        let sees_images = match self.encoder {
-            EncoderChoice::None => true,
-            EncoderChoice::State => false,
-            EncoderChoice::Pretrained(_) => self.fine_tune,
-        };
-        if self.random_shift > 0 && !sees_images {
+        if self.random_shift > 0 && !self.encoder.trains_end_to_end(self.fine_tune) {
             bail!(
                 "--random-shift {} needs the DP baseline (--encoder none) or --fine-tune: a frozen encoder's latents are cached and the oracle sees no images",
                 self.random_shift

@@ -116,13 +116,8 @@ impl PolicyKey {
     /// Whether its CNNs or its encoder train with the policy, each step dearer than one on cached
     /// features or state.
     pub fn trains_end_to_end(&self) -> bool {
-        trains_end_to_end(&self.encoder, self.fine_tune)
+        self.encoder.trains_end_to_end(self.fine_tune)
     }
-}
-
-/// The DP baseline's CNNs always train with the policy; a pre-trained encoder when fine-tuned.
-fn trains_end_to_end(encoder: &EncoderChoice<String>, fine_tune: bool) -> bool {
-    fine_tune || *encoder == EncoderChoice::None
 }
 
 /// Something a cell needs, made once and cached under `<cache>/<kind>/<hash>`.
@@ -320,7 +315,7 @@ impl Plan {
             let data = if cell.task == Task::Peg { &robot_peg } else { &robot_grasp };
             let fine_tune =
                 encoders[cell].pretrained().is_some() && config.encoder_training == EncoderTraining::FineTuned;
-            let sees_images = fine_tune || encoders[cell] == EncoderChoice::None;
+            let end_to_end_cell = encoders[cell].trains_end_to_end(fine_tune);
             let touch = if cell.tactile { " + touch" } else { "" };
             let seed = if cell.training_seed == 0 { String::new() } else { format!(" seed {}", cell.training_seed) };
             let key = PolicyKey {
@@ -328,13 +323,13 @@ impl Plan {
                 encoder: encoders[cell].clone(),
                 fine_tune,
                 encoder_lr_scale: if fine_tune { config.encoder_lr_scale } else { 1.0 },
-                random_shift: if sees_images { config.random_shift } else { 0 },
+                random_shift: if end_to_end_cell { config.random_shift } else { 0 },
                 data: data.clone(),
                 demos: cell.demos,
                 tactile: cell.tactile,
                 action_targets: config.action_targets,
                 // A step that trains CNNs costs several of one on cached latents.
-                budget: if trains_end_to_end(&encoders[cell], fine_tune) {
+                budget: if end_to_end_cell {
                     end_to_end
                 } else {
                     Budget::Epochs { epochs: config.train_epochs, max_steps: config.train_steps }
